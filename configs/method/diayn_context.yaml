@@ -1,0 +1,1 @@
+method: {name: diayn_context}

@@ -1,0 +1,1 @@
+method: {name: peac_lbs}

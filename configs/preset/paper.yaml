@@ -1,0 +1,2 @@
+# The paper's DreamerV2 sizes (PEAC Appendix E): the dataclass defaults.
+{}

@@ -1,0 +1,318 @@
+"""Typed configuration: dataclasses, YAML presets and dotted command-line overrides.
+
+Defaults are the paper's values (PEAC, NeurIPS 2024, Appendix E; DreamerV2 as in the official code).
+A config is built by layering, in this order:
+
+    defaults (these dataclasses)
+    -> configs/base.yaml-style preset files named by `preset=...` (model size) and `method=...`
+    -> `key=value` overrides from the command line (dotted: `model.rssm.deter=200`)
+
+OmegaConf structured configs validate every layer: an unknown key or a value of the wrong type
+raises `ConfigError` naming the key.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, List, Optional, Sequence
+
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A bad key or value in a config file or an override."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Model
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class RSSMConfig:
+    deter: int = 200          # GRU units
+    hidden: int = 200         # units of the input layer and of the prior/posterior MLPs
+    stoch: int = 32           # number of categorical latents
+    classes: int = 32         # classes per latent (stoch * classes = 1024 one-hot dims)
+
+
+@dataclass
+class EncoderConfig:
+    cnn_depth: int = 48       # channels 48/96/192/384 (depth * 2**i)
+    cnn_kernel: int = 4
+    mlp_layers: int = 4       # state-vector encoder (model.obs=state)
+    mlp_units: int = 400
+
+
+@dataclass
+class DecoderConfig:
+    cnn_depth: int = 48
+    cnn_kernels: List[int] = field(default_factory=lambda: [5, 5, 6, 6])
+    mlp_layers: int = 4       # state-vector decoder
+    mlp_units: int = 400
+
+
+@dataclass
+class ModelConfig:
+    obs: str = "pixels"              # "pixels" (64x64x3 frames) or "state" (proprioceptive vector)
+    rssm: RSSMConfig = field(default_factory=RSSMConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    head_layers: int = 4             # reward / critic / actor / LBS heads: 4 x 400 ELU
+    head_units: int = 400
+    # world-model loss
+    kl_balance: float = 0.8
+    kl_free: float = 1.0
+    kl_scale: float = 1.0
+    image_scale: float = 1.0
+    reward_scale: float = 1.0
+    discount_head: bool = False
+    discount: float = 0.99
+    # heads whose loss sends gradients into the world model; methods may change this
+    grad_heads: List[str] = field(default_factory=lambda: ["decoder", "reward"])
+    # optimisers (Adam)
+    wm_lr: float = 3e-4
+    actor_lr: float = 8e-5
+    critic_lr: float = 8e-5
+    opt_eps: float = 1e-5
+    grad_clip: float = 100.0
+    weight_decay: float = 1e-6
+    # behaviour in imagination
+    horizon: int = 15
+    lam: float = 0.95
+    slow_critic_every: int = 100     # hard copy every N updates
+    actor_ent: float = 1e-4
+    actor_grad: str = "dynamics"     # "dynamics" or "reinforce"
+    actor_min_std: float = 0.1
+    actor_init_std: float = 2.0      # std = init_std * sigmoid(x / 2) + min_std
+    return_norm: bool = False        # normalise returns by a running mean |r|
+    return_norm_momentum: float = 0.95
+
+
+# ----------------------------------------------------------------------------------------------
+# Methods (one registry in dreamer_peac/methods)
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class MethodConfig:
+    name: str = "dreamer"            # dreamer | peac | lbs | peac_lbs | diayn | peac_diayn | lbs_context | diayn_context
+    beta: float = 1.0                # weight of R_CE (the beta sweep is this one override)
+    disc_units: int = 200            # PEAC discriminator MLP feature -> 200 -> 200 -> N
+    disc_scale: float = 1.0          # weight of the discriminator CE in the world-model loss
+    lbs_scale: float = 1.0
+    num_skills: int = 50
+    skill_every: int = 50            # agent steps between skill resamples
+    skill_units: int = 50            # PEAC-DIAYN shared trunk feature -> 50 -> 50
+    skill_lr: float = 3e-4
+    diayn_scale: float = 1.0
+    ce_scale: float = 1.0
+    reward_norm: bool = True         # running mean |r| normalisation of the intrinsic reward
+    reward_norm_momentum: float = 0.95
+    actor_ent: Optional[float] = None  # method override of model.actor_ent (PEAC-DIAYN: 0.1)
+    meta_ent: float = 1e-4           # meta-controller entropy (fine-tuning skill methods)
+    meta_lr: float = 8e-5
+
+
+# ----------------------------------------------------------------------------------------------
+# Environment
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class EnvConfig:
+    suite: str = "walker_mass"
+    task: str = "stand"
+    embodiments: str = "train"       # "train", "unseen", "all", or comma-separated ids "0,2,5"
+    eval_embodiments: str = "all"
+    image_size: int = 64
+    action_repeat: int = 2
+    episode_frames: int = 1000       # physics control steps per episode (500 agent steps)
+    num_workers: int = 0             # 0: embodiments in-process, round-robin; >0: vector env processes
+    shadowsize: int = 0              # 0 keeps the model's own (paper look); 512 is a cheaper choice
+    obs_state: bool = False          # also return the proprioceptive state vector
+
+
+# ----------------------------------------------------------------------------------------------
+# Training schedule, run and logging
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class TrainConfig:
+    frames: int = 2_000_010          # env frames (agent steps x action repeat)
+    seed_frames: int = 4000          # uniform random actions in [-1, 1] before learning starts
+    train_every: int = 10            # frames between updates (5 agent steps)
+    batch_size: int = 50
+    batch_length: int = 50
+    replay_capacity: int = 2_000_000  # frames; the oldest episodes are evicted
+    prefetch: int = 2
+    eval_every: int = 10_000         # frames; 0 disables periodic evaluation
+    eval_episodes: int = 5
+    log_every: int = 5000
+    checkpoint_minutes: float = 10.0
+    snapshot_frames: List[int] = field(default_factory=lambda: [100_000, 500_000, 1_000_000, 2_000_000])
+    device: str = "auto"             # auto | cpu | cuda
+    precision: str = "auto"          # auto | fp32 | bf16 | fp16   (auto: bf16 on cuda if supported)
+    compile: bool = False
+    threads: int = 0                 # torch CPU threads; 0 keeps torch's default
+
+
+@dataclass
+class LoggerConfig:
+    tensorboard: bool = True
+    wandb: bool = False
+    wandb_project: str = "dreamer-peac"
+    progress: bool = True
+
+
+@dataclass
+class Config:
+    phase: str = "train"             # train (extrinsic reward) | pretrain (reward-free) | finetune
+    preset: str = "paper"            # model size preset: paper | small
+    run_dir: str = ""                # default: runs/<phase>-<method>-<suite>-<task>-s<seed>
+    seed: int = 0
+    snapshot: str = ""               # finetune: a pre-training snapshot to start from
+    model: ModelConfig = field(default_factory=ModelConfig)
+    method: MethodConfig = field(default_factory=MethodConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
+# Keys that change the shape of a model or the meaning of the stored data. On resume they may not
+# differ from the checkpoint's config.
+SHAPE_KEYS = (
+    "preset", "model.obs", "model.rssm", "model.encoder", "model.decoder", "model.head_layers",
+    "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
+    "method.skill_units", "env.suite", "env.image_size", "env.obs_state", "phase",
+)
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading
+# ----------------------------------------------------------------------------------------------
+def _wrap(fn, what: str):
+    try:
+        return fn()
+    except OmegaConfBaseException as exc:  # names the key and the bad value
+        raise ConfigError(f"{what}: {exc}") from None
+
+
+def parse_overrides(args: Sequence[str]) -> List[str]:
+    """Check that every override has the form key=value."""
+    out = []
+    for arg in args:
+        if "=" not in arg or arg.startswith("="):
+            raise ConfigError(f"override {arg!r} is not of the form key=value (e.g. model.rssm.deter=200)")
+        out.append(arg)
+    return out
+
+
+def preset_path(kind: str, name: str) -> Path:
+    path = CONFIG_DIR / kind / f"{name}.yaml"
+    if not path.exists():
+        choices = sorted(p.stem for p in (CONFIG_DIR / kind).glob("*.yaml"))
+        raise ConfigError(f"unknown {kind} preset {name!r}; choices: {choices}")
+    return path
+
+
+def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Config:
+    """Build a validated Config from defaults, presets and `key=value` overrides.
+
+    The model-size preset (`preset=small`) and the method preset (`method=peac_lbs`, or
+    `method.name=peac_lbs`) are YAML files under configs/ (at the repository root); they are applied before the
+    other overrides, so an explicit override always wins.
+    """
+    overrides = parse_overrides(overrides)
+    schema = OmegaConf.structured(Config if base is None else base)
+    cfg = schema
+    kv = dict(o.split("=", 1) for o in overrides)
+    preset = kv.pop("preset", None)
+    method = kv.pop("method", None) or kv.get("method.name")
+    layers = []
+    if preset is not None or base is None:
+        layers.append(("preset", preset or "paper"))
+    if method is not None:
+        layers.append(("method", method))
+    for kind, name in layers:
+        path = preset_path(kind, name)
+        data = _wrap(lambda: OmegaConf.load(path), f"preset file {path}")
+        cfg = _wrap(lambda: OmegaConf.merge(cfg, data), f"preset file {path}")
+    rest = [f"{k}={v}" for k, v in kv.items()]
+    if preset is not None:
+        rest.append(f"preset={preset}")
+    cli = _wrap(lambda: OmegaConf.from_dotlist(rest), "command line")
+    cfg = _wrap(lambda: OmegaConf.merge(cfg, cli), "override")
+    obj = OmegaConf.to_object(cfg)
+    validate(obj)
+    return obj
+
+
+def validate(cfg: Config) -> None:
+    choices = {
+        "phase": ("train", "pretrain", "finetune"),
+        "model.obs": ("pixels", "state"),
+        "model.actor_grad": ("dynamics", "reinforce"),
+        "train.device": ("auto", "cpu", "cuda"),
+        "train.precision": ("auto", "fp32", "bf16", "fp16"),
+    }
+    for key, allowed in choices.items():
+        value = get_key(cfg, key)
+        if value not in allowed:
+            raise ConfigError(f"{key}={value!r} is not one of {list(allowed)}")
+    positive = ("train.batch_size", "train.batch_length", "train.train_every", "env.image_size",
+                "env.action_repeat", "model.horizon", "model.rssm.deter", "model.rssm.stoch")
+    for key in positive:
+        if get_key(cfg, key) <= 0:
+            raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
+    if cfg.phase == "finetune" and not cfg.snapshot:
+        raise ConfigError("phase=finetune needs snapshot=PATH (a pre-training snapshot)")
+
+
+def get_key(cfg: Any, dotted: str) -> Any:
+    obj = cfg
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def to_yaml(cfg: Config) -> str:
+    return OmegaConf.to_yaml(OmegaConf.structured(cfg))
+
+
+def save_config(cfg: Config, path: Path) -> None:
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(to_yaml(cfg))
+    tmp.replace(path)
+
+
+def load_saved_config(path: Path) -> Config:
+    """Read a resolved config saved in a run folder (validated against the schema)."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"no config at {path}")
+    data = _wrap(lambda: OmegaConf.load(path), f"config file {path}")
+    cfg = _wrap(lambda: OmegaConf.merge(OmegaConf.structured(Config), data), f"config file {path}")
+    return OmegaConf.to_object(cfg)
+
+
+def diff_keys(old: Config, new: Config, prefix: str = "") -> List[str]:
+    """Dotted keys whose values differ between two configs."""
+    a, b = to_dict(old), to_dict(new)
+    out: List[str] = []
+
+    def rec(x, y, p):
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in sorted(set(x) | set(y)):
+                rec(x.get(k), y.get(k), f"{p}.{k}" if p else k)
+        elif x != y:
+            out.append(p)
+
+    rec(a, b, prefix)
+    return out
+
+
+def is_shape_key(key: str) -> bool:
+    return any(key == k or key.startswith(k + ".") for k in SHAPE_KEYS)
