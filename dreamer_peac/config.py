@@ -126,7 +126,8 @@ class EnvConfig:
     image_size: int = 64
     action_repeat: int = 2
     episode_frames: int = 1000       # physics control steps per episode (500 agent steps)
-    num_workers: int = 0             # 0: embodiments in-process, round-robin; >0: vector env processes
+    parallel: bool = False           # False: embodiments in-process, round-robin episodes;
+                                     # True: one vector-env worker process per embodiment
     shadowsize: int = 0              # 0 keeps the model's own (paper look); 512 is a cheaper choice
     obs_state: bool = False          # also return the proprioceptive state vector
 
@@ -316,3 +317,9 @@ def diff_keys(old: Config, new: Config, prefix: str = "") -> List[str]:
 
 def is_shape_key(key: str) -> bool:
     return any(key == k or key.startswith(k + ".") for k in SHAPE_KEYS)
+
+
+def config_from_dict(data: dict) -> Config:
+    """A Config from a plain dict (as stored in checkpoints and snapshots), validated."""
+    cfg = _wrap(lambda: OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(data)), "stored config")
+    return OmegaConf.to_object(cfg)

@@ -1,0 +1,226 @@
+"""The one Dreamer agent: world model + method + behaviour learner; acting and updating. No files, no envs.
+
+update(batch), in order (all losses come from ONE parameter snapshot, as in DreamerV3, so that the
+finiteness check happens before any optimiser step):
+    1. world-model loss (+ the method's world-model losses, e.g. PEAC's discriminator CE)
+    2. the method's own losses on detached features (e.g. LBS's KL regressor)
+    3. imagination from every posterior state (detached) and the behaviour losses (actor, critic)
+    4. if any loss is non-finite: raise NonFiniteLossError (nothing has been stepped)
+    5. each loss is back-propagated into its own parameter group only (`backward(inputs=...)`), so the
+       actor's dynamics-backprop gradient never reaches the world model; clip at 100; Adam steps
+    6. running normalisers commit, the update counter advances, slow targets follow.
+Metrics stay tensors; nothing here calls .item() or .cpu().
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from .behavior import ActorCritic
+from .methods import make_method
+from .nets import StreamNorm
+from .precision import autocast, make_scaler, resolve_precision, use_channels_last
+from .world_model import WorldModel
+
+Tensor = torch.Tensor
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss of an update was NaN or inf; no optimiser stepped."""
+
+
+class Agent:
+    def __init__(self, cfg, obs_space: Dict[str, Tuple[tuple, Any]], act_dim: int, num_embodiments: int,
+                 device: torch.device):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.precision = resolve_precision(cfg.train.precision, self.device)
+        self.act_dim = act_dim
+        self.num_embodiments = num_embodiments
+        wm = WorldModel(cfg, obs_space, act_dim)
+        method = make_method(cfg, wm.feat_dim, act_dim, num_embodiments)
+
+        def default_behavior():
+            return ActorCritic(cfg, wm.feat_dim, act_dim, method.extra_inputs(), method.actor_entropy)
+
+        behavior = method.make_behavior(default_behavior)
+        self.nets = nn.ModuleDict(dict(wm=wm, method=method, behavior=behavior)).to(self.device)
+        self.wm, self.method, self.behavior = wm, method, behavior
+        for name in method.frozen_modules():
+            self.nets.get_submodule(name).requires_grad_(False)
+        self.channels_last = use_channels_last(self.device, self.precision) and wm.obs_key == "image"
+        if self.channels_last:
+            wm.encoder.to(memory_format=torch.channels_last)
+            wm.decoder.to(memory_format=torch.channels_last)
+            wm.channels_last = True
+        if cfg.train.compile:
+            for mod in (wm.encoder, wm.decoder):
+                mod.compile()
+        self.groups = self._param_groups()
+        self.optims = {name: self._adam(params, lr) for name, (params, lr) in self.groups.items()}
+        self.scaler = make_scaler(self.device, self.precision)
+        self.updates = 0
+
+    # ---- construction helpers ----------------------------------------------------------------------
+    def _param_groups(self) -> Dict[str, Tuple[List[nn.Parameter], float]]:
+        """{"wm": WM + method.wm_modules, "aux/<g>": method groups, <behaviour groups>} (trainable only)."""
+        m = self.cfg.model
+        wm_params = list(self.wm.parameters())
+        for name in self.method.wm_modules():
+            wm_params += list(self.method.get_submodule(name).parameters())
+        groups = {"wm": (wm_params, m.wm_lr)}
+        for g, (names, lr) in self.method.aux_groups().items():
+            groups[f"aux/{g}"] = ([p for n in names for p in self.method.get_submodule(n).parameters()], lr)
+        groups.update(self.behavior.param_groups())
+        out, seen = {}, set()
+        for g, (params, lr) in groups.items():
+            params = [p for p in params if p.requires_grad and id(p) not in seen]
+            seen.update(id(p) for p in params)
+            if params:
+                out[g] = (params, lr)
+        return out
+
+    def _adam(self, params, lr) -> torch.optim.Optimizer:
+        m = self.cfg.model
+        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, weight_decay=m.weight_decay, foreach=True)
+
+    @property
+    def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
+        return {**self.method.replay_spec, **getattr(self.behavior, "replay_spec", {})}
+
+    def _autocast(self):
+        return autocast(self.device, self.precision)
+
+    # ---- acting --------------------------------------------------------------------------------------
+    def initial_state(self, batch_size: int) -> Dict[str, Any]:
+        latent = self.wm.rssm.initial(batch_size, self.device)
+        return dict(latent=latent, action=torch.zeros(batch_size, self.act_dim, device=self.device),
+                    method=self.method.init_policy_state(batch_size, self.device), behavior=None)
+
+    @torch.no_grad()
+    def policy(self, obs: Dict[str, Tensor], state: Optional[Dict[str, Any]] = None, mode: str = "explore"):
+        """obs: image uint8 (B,3,H,W) (or state (B,D)), is_first bool (B,), embodiment_id (B,) (unused).
+        -> ({"action": (B,A) in [-1,1], **replay_spec keys}, state)."""
+        if mode not in ("explore", "eval", "random"):
+            raise ValueError(f"mode={mode!r} is not one of explore|eval|random")
+        x = obs[self.wm.obs_key]
+        B = x.shape[0]
+        if state is None:
+            state = self.initial_state(B)
+        is_first = obs["is_first"].to(self.device).bool()
+        with self._autocast():
+            embed = self.wm.encode(self.wm.preprocess(x.to(self.device)))
+            stoch, deter = self.wm.rssm.obs_step(state["latent"]["stoch"], state["latent"]["deter"],
+                                                 state["action"], embed, is_first)
+            feat = self.wm.rssm.feat(stoch, deter)
+            extras, out, mstate = self.method.policy_inputs(feat, obs, state["method"], mode)
+            action, bout, bstate = self.behavior.act(feat, extras, state["behavior"], mode)
+        if mode == "random":
+            action = torch.rand(B, self.act_dim, device=self.device) * 2 - 1
+        action = action.float().clamp(-1, 1)
+        new_state = dict(latent=dict(stoch=stoch, deter=deter), action=action, method=mstate, behavior=bstate)
+        return {"action": action, **out, **bout}, new_state
+
+    # ---- learning ------------------------------------------------------------------------------------
+    def update(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
+        """One world-model + method + behaviour update on a batch of (B, T, ...) tensors."""
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        if self.cfg.phase == "pretrain" and "reward" in batch:
+            raise ValueError("phase=pretrain batches must not carry an env reward")
+        self.behavior.before_update(self.updates)
+        losses, metrics = self._losses(batch)
+        finite = torch.stack([l.detach().float() for l in losses.values()]).isfinite().all()
+        if not bool(finite):                                  # the one host sync of an update
+            for mod in self.nets.modules():
+                if isinstance(mod, StreamNorm):
+                    mod.discard()
+            bad = [k for k, l in losses.items() if not torch.isfinite(l).all()]
+            raise NonFiniteLossError(f"non-finite loss in {bad} at update {self.updates}")
+        metrics.update(self._step(losses))
+        for mod in self.nets.modules():
+            if isinstance(mod, StreamNorm):
+                mod.commit()
+        self.updates += 1
+        self.behavior.after_update(self.updates)
+        self.method.after_update(self.updates)
+        return metrics
+
+    def _losses(self, batch):
+        with self._autocast():
+            wm_loss, post, metrics = self.wm.loss(batch, self.method.grad_heads())
+            m_losses, m_metrics = self.method.wm_losses(post, batch)
+            for k, v in m_losses.items():
+                wm_loss = wm_loss + v
+                m_metrics[f"{k}_loss"] = v.detach()
+            aux, aux_metrics = self.method.aux_losses(post, batch)
+            start = {k: post[k].detach().flatten(0, 1) for k in ("stoch", "deter", "feat")}
+            start["embodiment_id"] = batch["embodiment_id"].flatten(0, 1)
+            beh, beh_metrics = self.behavior.losses(self.wm, self.method, start)
+        losses = {**beh, **{f"aux/{k}": v for k, v in aux.items()}, "wm": wm_loss}
+        missing = set(losses) - set(self.optims)
+        if missing:
+            raise KeyError(f"losses {sorted(missing)} have no parameter group ({sorted(self.optims)})")
+        return losses, {**metrics, **m_metrics, **aux_metrics, **beh_metrics}
+
+    def _step(self, losses: Dict[str, Tensor]) -> Dict[str, Tensor]:
+        names = list(losses)
+        for i, name in enumerate(names):
+            params = self.groups[name][0]
+            self.optims[name].zero_grad(set_to_none=True)
+            self.scaler.scale(losses[name]).backward(inputs=params, retain_graph=i < len(names) - 1)
+        metrics = {}
+        for name in names:
+            params, opt = self.groups[name][0], self.optims[name]
+            self.scaler.unscale_(opt)
+            norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.model.grad_clip, foreach=True)
+            metrics[f"grad_norm/{name}"] = norm.detach()
+            self.scaler.step(opt)
+        self.scaler.update()
+        return metrics
+
+    # ---- features for analysis -------------------------------------------------------------------
+    @torch.no_grad()
+    def observe(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
+        """Posterior features of sequences: feat (B,T,F), deter (B,T,D), float32."""
+        batch = {k: v.to(self.device) for k, v in batch.items()}
+        with self._autocast():
+            post = self.wm.observe(batch)
+        return dict(feat=post["feat"].float(), deter=post["deter"].float())
+
+    def features(self, batch: Dict[str, Tensor]) -> Tensor:
+        return self.observe(batch)["feat"]
+
+    # ---- checkpoints -------------------------------------------------------------------------------
+    def state_dict(self) -> Dict[str, Any]:
+        return dict(nets=self.nets.state_dict(), optims={k: o.state_dict() for k, o in self.optims.items()},
+                    scaler=self.scaler.state_dict(), updates=self.updates)
+
+    def load_state_dict(self, sd: Dict[str, Any]) -> None:
+        self.nets.load_state_dict(sd["nets"])
+        if set(sd["optims"]) != set(self.optims):
+            raise KeyError(f"optimiser groups differ: checkpoint {sorted(sd['optims'])}, agent {sorted(self.optims)}")
+        for k, o in self.optims.items():
+            o.load_state_dict(sd["optims"][k])
+        self.scaler.load_state_dict(sd["scaler"])
+        self.updates = int(sd["updates"])
+
+    def load_pretrained(self, snapshot_state: Dict[str, Any]) -> List[str]:
+        """Copy the method's transfer modules from a pre-training snapshot (an `Agent.state_dict()`,
+        or a dict holding one under "agent"). The rest (critic, reward head, optimisers) stays fresh.
+        -> the copied module names, e.g. ["wm.encoder", "wm.rssm", "wm.decoder", "method.disc", "behavior.actor"]."""
+        sd = snapshot_state.get("agent", snapshot_state)
+        nets = sd["nets"] if "nets" in sd else sd
+        copied = []
+        for name in self.method.transfer_modules():
+            prefix = name + "."
+            part = {k[len(prefix):]: v for k, v in nets.items() if k.startswith(prefix)}
+            if not part:
+                raise KeyError(f"snapshot has no module {name!r} (method {self.method.name!r})")
+            self.nets.get_submodule(name).load_state_dict(part, strict=True)
+            copied.append(name)
+        if hasattr(self.behavior, "slow_critic"):
+            self.behavior.before_update(0)
+        return copied

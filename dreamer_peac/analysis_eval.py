@@ -1,0 +1,83 @@
+"""`eval` and `tsne`: load a snapshot (or a checkpoint) and run its policy on chosen embodiments."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+from .config import ConfigError, config_from_dict
+
+
+def load_agent(path: str, task: Optional[str] = None):
+    """-> (agent, cfg, suite, make_env, device) for a snapshot or checkpoint file."""
+    import envs
+
+    from .agent import Agent
+    from .checkpoint import load_snapshot
+    from .trainer import env_factory, observation_spec, resolve_device
+
+    state = load_snapshot(path)
+    if "agent" not in state or "config" not in state:
+        raise ConfigError(f"{path} holds no agent state and config; is it a snapshot or checkpoint?")
+    cfg = config_from_dict(state["config"])
+    if task is not None:
+        cfg.env.task = task
+    suite = envs.get_suite(cfg.env.suite)
+    if cfg.env.task not in suite.tasks:
+        raise ConfigError(f"task {cfg.env.task!r} is not a task of suite {suite.name}; choices: {list(suite.tasks)}")
+    device = resolve_device(cfg)
+    make_env = env_factory(cfg, reward_free=False)
+    probe = make_env(suite.train_ids[0])
+    obs_spec = observation_spec(probe, cfg)
+    act_dim = int(probe.action_space.shape[0])
+    probe.close()
+    agent = Agent(cfg, obs_spec, act_dim, suite.num_train, device)
+    agent.load_state_dict(state["agent"])
+    return agent, cfg, suite, make_env, device, state
+
+
+def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_dir: Optional[str] = None,
+                  task: Optional[str] = None) -> Path:
+    from envs.rendering import ensure_backend
+
+    from .evaluate import append_records, evaluate
+
+    if episodes <= 0:
+        raise ConfigError(f"--episodes must be > 0, got {episodes}")
+    ensure_backend(log=print)
+    agent, cfg, suite, make_env, device, state = load_agent(path, task)
+    ids = suite.resolve_ids(embodiments)
+    out = Path(out_dir) if out_dir else Path(path).parent.parent / f"eval-{Path(path).stem}"
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("eval.jsonl", "eval.csv"):
+        (out / name).unlink(missing_ok=True)
+    frame = int(state.get("frame", state.get("counters", {}).get("frames", 0)))
+    meta = dict(method=cfg.method.name, suite=cfg.env.suite, task=cfg.env.task, seed=cfg.seed, phase="eval")
+    records = evaluate(agent, make_env, ids, episodes, suite, frame, cfg.seed, meta, device)
+    append_records(out, records)
+    for r in records:
+        print(f"{r['embodiment_name']:>24s} ({r['split']:>6s}): return {r['return_mean']:.1f} ± {r['return_std']:.1f}")
+    print(f"wrote {out / 'eval.jsonl'} and {out / 'eval.csv'}")
+    return out
+
+
+def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out_dir: Optional[str] = None,
+                  deter_only: bool = False, max_steps: Optional[int] = None, perplexity: float = 30.0) -> dict:
+    from envs.rendering import ensure_backend
+
+    from .analysis.tsne import collect_features, tsne_from_features
+
+    if episodes <= 0:
+        raise ConfigError(f"episodes must be > 0, got {episodes}")
+    ensure_backend(log=print)
+    agent, cfg, suite, make_env, device, state = load_agent(path)
+    ids = suite.resolve_ids(embodiments)
+    out = Path(out_dir) if out_dir else Path(path).parent.parent / f"tsne-{Path(path).stem}-{embodiments}"
+    feats, labels, meta = collect_features(agent, lambda eid, seed: make_env(eid), ids, episodes, max_steps,
+                                           deter_only, device)
+    names = {eid: suite.embodiment(eid).name for eid in ids}
+    result = tsne_from_features(feats, labels, names, meta, out, perplexity=perplexity, seed=cfg.seed,
+                                title=f"{cfg.method.name} on {suite.name} ({embodiments})")
+    print(result)
+    return result

@@ -1,0 +1,190 @@
+"""The env side of a run: env slots stepped by one batched policy.
+
+A *slot* is one stream of episodes. Each slot plays its list of embodiments round-robin, one episode
+each (the official code advances the embodiment id by one at every reset). Two layouts:
+
+- in-process (default): one slot that cycles through all embodiments, B = 1;
+- parallel (`env.parallel=true`): one vector-env worker process per embodiment, B = N.
+
+Steps follow the DreamerV2 convention of docs/contracts.md: the record for step t holds obs_t, the
+action that led to it, the reward received on arriving, and `is_first`.
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+MakeEnv = Callable[[int], "object"]  # embodiment id -> gymnasium env
+
+
+def episode_seed(seed: int, slot: int, episode: int) -> int:
+    """A distinct, reproducible env seed for every (run seed, slot, episode)."""
+    return int(np.random.SeedSequence([seed, slot, episode]).generate_state(1)[0])
+
+
+def obs_to_torch(obs: Dict[str, np.ndarray], is_first: np.ndarray, device: torch.device) -> Dict[str, torch.Tensor]:
+    out = {k: torch.as_tensor(v, device=device) for k, v in obs.items()}
+    out["is_first"] = torch.as_tensor(is_first, device=device)
+    return out
+
+
+class EnvSlots:
+    """B slots of embodiment envs behind one batched interface (obs dicts of (B, ...) arrays)."""
+
+    def __init__(self, make_env: MakeEnv, slots: Sequence[Sequence[int]], seed: int, parallel: bool = False):
+        self.slots = [list(s) for s in slots]
+        self.seed = seed
+        self.parallel = parallel
+        self.episodes = [0] * len(self.slots)  # episodes started per slot (drives round-robin and seeds)
+        if parallel:
+            from envs.vector import VectorEnv
+
+            if any(len(s) != 1 for s in self.slots):
+                raise ValueError("parallel slots hold exactly one embodiment each")
+            fns = [_EnvFn(make_env, s[0]) for s in self.slots]
+            self.vector = VectorEnv(fns)
+            self.envs = None
+        else:
+            self.vector = None
+            self._make_env = make_env
+            self.envs = [dict() for _ in self.slots]  # slot -> {embodiment id: env}, made on first use
+
+    @property
+    def size(self) -> int:
+        return len(self.slots)
+
+    def current_embodiment(self, slot: int) -> int:
+        ids = self.slots[slot]
+        return ids[(self.episodes[slot] - 1) % len(ids)]
+
+    def _env(self, slot: int):
+        eid = self.current_embodiment(slot)
+        cache = self.envs[slot]
+        if eid not in cache:
+            cache[eid] = self._make_env(eid)
+        return cache[eid]
+
+    def reset(self, slot: int) -> Dict[str, np.ndarray]:
+        """Start the next episode of one slot; returns that slot's obs (unbatched)."""
+        s = episode_seed(self.seed, slot, self.episodes[slot])
+        self.episodes[slot] += 1
+        if self.parallel:
+            obs, _ = self.vector.reset_one(slot, seed=s)
+        else:
+            obs, _ = self._env(slot).reset(seed=s)
+        return obs
+
+    def reset_all(self) -> Dict[str, np.ndarray]:
+        return stack([self.reset(i) for i in range(self.size)])
+
+    def step(self, actions: np.ndarray):
+        """-> obs (B, ...), reward (B,), done (B,) for a batch of actions (B, A)."""
+        if self.parallel:
+            obs, reward, term, trunc, _ = self.vector.step(actions)
+            return obs, np.asarray(reward, np.float32), np.logical_or(term, trunc)
+        outs = [self._env(i).step(actions[i]) for i in range(self.size)]
+        obs = stack([o[0] for o in outs])
+        reward = np.array([o[1] for o in outs], np.float32)
+        done = np.array([o[2] or o[3] for o in outs])
+        return obs, reward, done
+
+    def close(self) -> None:
+        if self.vector is not None:
+            self.vector.close()
+        for cache in self.envs or []:
+            for env in cache.values():
+                env.close()
+
+
+class _EnvFn:
+    """A picklable env factory for worker processes."""
+
+    def __init__(self, make_env: MakeEnv, eid: int):
+        self.make_env, self.eid = make_env, eid
+
+    def __call__(self):
+        return self.make_env(self.eid)
+
+
+def stack(items: List[Dict[str, np.ndarray]]) -> Dict[str, np.ndarray]:
+    return {k: np.stack([np.asarray(it[k]) for it in items]) for k in items[0]}
+
+
+class Collector:
+    """Steps EnvSlots with a policy and emits one replay record per slot and step.
+
+    `step(policy_fn)` advances every slot by one agent step and returns the records as (slot, dict)
+    pairs of unbatched numpy (a slot whose episode ended also gets a record of its final obs), and
+    the episodes that finished (slot, embodiment id, return, length).
+    """
+
+    def __init__(self, slots: EnvSlots, act_dim: int, device: torch.device):
+        self.slots = slots
+        self.act_dim = act_dim
+        self.device = device
+        self.obs: Optional[Dict[str, np.ndarray]] = None
+        self.state = None
+        B = slots.size
+        self.prev_action = np.zeros((B, act_dim), np.float32)
+        self.prev_reward = np.zeros(B, np.float32)
+        self.is_first = np.ones(B, bool)
+        self.ep_return = np.zeros(B, np.float64)
+        self.ep_length = np.zeros(B, np.int64)
+
+    def begin(self) -> None:
+        """Start fresh episodes in every slot (at run start and after a resume)."""
+        self.obs = self.slots.reset_all()
+        self.state = None
+        self.is_first[:] = True
+        self.prev_action[:] = 0
+        self.prev_reward[:] = 0
+        self.ep_return[:] = 0
+        self.ep_length[:] = 0
+
+    def step(self, policy_fn):
+        """policy_fn(obs_torch, state) -> (out dict of tensors (B, ...), state)."""
+        obs_t = obs_to_torch(self.obs, self.is_first, self.device)
+        out, self.state = policy_fn(obs_t, self.state)
+        # the one device->host copy per step: the env needs the action on the CPU
+        out_np = {k: v.detach().float().cpu().numpy() if v.is_floating_point() else v.detach().cpu().numpy()
+                  for k, v in out.items()}
+        action = out_np["action"].astype(np.float32)
+        records = []
+        for i in range(self.slots.size):
+            rec = {k: v[i] for k, v in self.obs.items()}
+            rec.update({k: v[i] for k, v in out_np.items() if k != "action"})
+            rec["action"] = self.prev_action[i].copy()
+            rec["reward"] = np.float32(self.prev_reward[i])
+            rec["is_first"] = bool(self.is_first[i])
+            records.append((i, rec))
+        obs, reward, done = self.slots.step(action)
+        self.ep_return += reward
+        self.ep_length += 1
+        finished = []
+        self.prev_action = action.copy()
+        self.prev_reward = reward.copy()
+        self.is_first[:] = False
+        self.obs = obs
+        if done.any():
+            obs = {k: v.copy() for k, v in obs.items()}
+            for i in np.flatnonzero(done):
+                last = {k: v[i] for k, v in self.obs.items()}
+                last.update({k: v[i] for k, v in out_np.items() if k != "action"})
+                last["action"] = action[i].copy()
+                last["reward"] = np.float32(reward[i])
+                last["is_first"] = False
+                records.append((int(i), last))  # the final obs of the episode
+                finished.append(dict(slot=int(i), embodiment_id=self.slots.current_embodiment(int(i)),
+                                     ret=float(self.ep_return[i]), length=int(self.ep_length[i])))
+                self.ep_return[i] = 0
+                self.ep_length[i] = 0
+                new = self.slots.reset(int(i))
+                for k in obs:
+                    obs[k][i] = new[k]
+                self.prev_action[i] = 0
+                self.prev_reward[i] = 0
+                self.is_first[i] = True
+            self.obs = obs
+        return records, finished

@@ -1,0 +1,167 @@
+"""The Method interface: everything an unsupervised-RL method adds to the one Dreamer agent.
+
+There is one `Agent` (dreamer_peac/agent.py) holding a world model, a behaviour learner and a method.
+A method never copies the agent; it plugs into it at these points (shape symbols: dreamer_peac/SHAPES.md):
+
+1. Modules and losses.
+   A method is an `nn.Module`; its submodules are saved with the agent under the prefix `method.`.
+   * `wm_modules()`: names of submodules trained by the WORLD-MODEL optimiser. Their losses come from
+     `wm_losses(post, batch)`; the posterior features are NOT detached, so these losses shape the encoder
+     and RSSM (PEAC's embodiment discriminator).
+   * `aux_groups()`: `{group: (submodule names, lr)}`, each trained by its own Adam on DETACHED inputs.
+     Their losses come from `aux_losses(post, batch)` (LBS's KL regressor, a DIAYN skill discriminator).
+   Every loss is a 0-d tensor. The agent checks all losses of an update for finiteness before any
+   optimiser step and back-propagates each loss only into its own group's parameters.
+
+2. The imagined reward.
+   `reward(traj, wm)` returns (H+1, N) rewards for an imagined trajectory. The base class dispatches on
+   `cfg.phase`: in pretrain it calls `intrinsic_reward(traj, wm)` (each method's own); in finetune and
+   train it returns the world model's reward-head prediction (extrinsic). Pre-training never sees an env
+   reward: its batches have no `reward` key and the reward head is not trained.
+
+3. Extra actor / critic inputs.
+   `extra_inputs()` -> ordered `{name: dim}`, e.g. `{"context": N}` or `{"context": N, "skill": K}`. The
+   actor and critic take `cat(feat, *extras in this order)`.
+   * In imagination, `start_inputs(start)` gives the extras of each start state; they stay FIXED along the
+     trajectory (PEAC's context c is computed at the start state; a skill is drawn per start state).
+   * When acting, `policy_inputs(feat, obs, state, mode)` gives the extras of the current step and the
+     method's per-step policy state (e.g. a skill resampled every K steps, a step counter), plus what
+     replay must store (`replay_spec`). The context is recomputed at every step.
+
+4. What pre-training hands to fine-tuning.
+   `transfer_modules()` -> agent-level module names copied from a snapshot by `agent.load_pretrained`
+   (e.g. "wm.encoder", "wm.rssm", "wm.decoder", "method.disc", "behavior.actor"). `frozen_modules()` ->
+   names whose parameters get `requires_grad=False` and no optimiser (a frozen skill network).
+
+5. Knobs: `actor_entropy` (the actor entropy scale; PEAC-DIAYN overrides it via cfg.method.actor_ent),
+   `grad_heads()` (which heads' losses reach the world model; the reward head is dropped in pretrain).
+
+6. Replacing the behaviour learner.
+   `make_behavior(default_factory)` returns the `Behavior` (dreamer_peac/behavior.py) the agent uses. The
+   default returns `default_factory()`, the DreamerV2 actor-critic over `extra_inputs()`. A fine-tuning
+   meta-controller returns its own Behavior (it can build the skill actor with `default_factory()` and
+   reuse `behavior.imagine`, `behavior.lambda_return`, `behavior.ActorCritic` pieces). The Behavior's
+   submodules are saved under `behavior.`; its optimisers are declared by `Behavior.param_groups()`.
+
+Data conventions (from the replay): `batch[k]` is (B, T, ...); `batch["action"][:, t]` is the action that
+led to observation t (zeros where `is_first`); `batch["reward"][:, t]` the reward received on arriving at t.
+`batch["embodiment_id"]` (B, T) int64 is the TRUE id; only losses and rewards may use it, never a network
+input.
+
+The `post` dict handed to `wm_losses` / `aux_losses` / `intrinsic_reward` has (shapes B, T):
+    feat (B,T,F)  deter (B,T,D)  stoch (B,T,S,C) one-hot  post_logits, prior_logits (B,T,S,C)
+    kl (B,T) = KL(post || prior) summed over the S latents (with gradient; detach it yourself)
+The imagined `traj` dict has (H+1 steps, N = B*T start states):
+    feat (H+1,N,F)  deter (H+1,N,D)  stoch (H+1,N,S,C)  action (H+1,N,A) (action[0] is zeros)
+    extras {name: (N, dim)} (from start_inputs)  embodiment_id (N,) the start states' true ids
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Dict, List, Tuple
+
+import torch
+from torch import nn
+
+Tensor = torch.Tensor
+Losses = Dict[str, Tensor]
+Metrics = Dict[str, Tensor]
+
+
+class Method(nn.Module):
+    """Base class; plain Dreamer is this class with no additions (see methods/dreamer.py)."""
+
+    name = "base"
+    pretrains = True   # False for a method that cannot pre-train (plain Dreamer has no intrinsic reward)
+
+    def __init__(self, cfg, feat_dim: int, act_dim: int, num_embodiments: int):
+        super().__init__()
+        self.cfg = cfg
+        self.phase = cfg.phase
+        self.feat_dim = feat_dim
+        self.act_dim = act_dim
+        self.num_embodiments = num_embodiments
+        if self.phase == "pretrain" and not self.pretrains:
+            raise ValueError(f"method {self.name!r} has no intrinsic reward and cannot run phase=pretrain")
+
+    # ---- 1. modules and losses ---------------------------------------------------------------
+    def wm_modules(self) -> List[str]:
+        """Submodule names (of this method) trained by the world-model optimiser."""
+        return []
+
+    def wm_losses(self, post: Dict[str, Tensor], batch: Dict[str, Tensor]) -> Tuple[Losses, Metrics]:
+        """Losses added to the world-model loss. `post` is NOT detached."""
+        return {}, {}
+
+    def aux_groups(self) -> Dict[str, Tuple[List[str], float]]:
+        """{group name: (submodule names, learning rate)}: extra Adam optimisers of this method."""
+        return {}
+
+    def aux_losses(self, post: Dict[str, Tensor], batch: Dict[str, Tensor]) -> Tuple[Losses, Metrics]:
+        """{group name: loss} for `aux_groups()`. Detach the inputs you take from `post`."""
+        return {}, {}
+
+    # ---- 2. reward in imagination ------------------------------------------------------------
+    def reward(self, traj: Dict[str, Any], wm) -> Tuple[Tensor, Metrics]:
+        """(H+1, N) reward of each imagined state. Extrinsic (reward head) unless pre-training."""
+        if self.phase == "pretrain":
+            return self.intrinsic_reward(traj, wm)
+        return wm.predict_reward(traj["feat"]), {}
+
+    def intrinsic_reward(self, traj: Dict[str, Any], wm) -> Tuple[Tensor, Metrics]:
+        raise NotImplementedError(f"method {self.name!r} defines no intrinsic reward")
+
+    # ---- 3. extra actor / critic inputs ------------------------------------------------------
+    def extra_inputs(self) -> Dict[str, int]:
+        """Ordered {name: dim} of inputs appended to the feature for the actor and the critic."""
+        return {}
+
+    def start_inputs(self, start: Dict[str, Tensor]) -> Dict[str, Tensor]:
+        """Extras of each imagination start state (N, dim); fixed along the imagined trajectory.
+        `start` has feat (N,F), deter, stoch, embodiment_id (N,)."""
+        return {}
+
+    def init_policy_state(self, batch_size: int, device: torch.device) -> Any:
+        return None
+
+    def policy_inputs(self, feat: Tensor, obs: Dict[str, Tensor], state: Any, mode: str
+                      ) -> Tuple[Dict[str, Tensor], Dict[str, Tensor], Any]:
+        """When acting: (extras {name: (B, dim)}, replay outputs {key: (B, ...)}, new state).
+        `feat` (B,F) is the current posterior feature, `obs["is_first"]` (B,) marks episode starts."""
+        return {}, {}, state
+
+    @property
+    def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
+        """Extra per-step keys `policy_inputs` emits and replay must store: {name: (shape, np.dtype)}."""
+        return {}
+
+    # ---- 4. pretrain -> finetune hand-over ---------------------------------------------------
+    def transfer_modules(self) -> List[str]:
+        """Agent-level names copied from a pre-training snapshot in fine-tuning."""
+        return ["wm.encoder", "wm.rssm", "wm.decoder", "behavior.actor"]
+
+    def frozen_modules(self) -> List[str]:
+        """Agent-level names whose parameters are frozen (no gradient, no optimiser)."""
+        return []
+
+    # ---- 5. knobs ------------------------------------------------------------------------------
+    @property
+    def actor_entropy(self) -> float:
+        ent = self.cfg.method.actor_ent
+        return self.cfg.model.actor_ent if ent is None else ent
+
+    def grad_heads(self) -> List[str]:
+        """Heads whose NLL reaches the world model. The reward head exists only outside pretrain.
+        Fine-tuning uses cfg.model.grad_heads (default [decoder, reward]) for EVERY method, PEAC or
+        not (the official code drops `reward` for PEAC agents only; we keep it symmetric)."""
+        heads = list(self.cfg.model.grad_heads)
+        if self.phase == "pretrain":
+            heads = [h for h in heads if h != "reward"]
+        return heads
+
+    # ---- 6. behaviour learner hook -----------------------------------------------------------
+    def make_behavior(self, default_factory: Callable[[], nn.Module]) -> nn.Module:
+        """The behaviour learner (see dreamer_peac/behavior.py `Behavior`). Override to replace it."""
+        return default_factory()
+
+    def after_update(self, updates: int) -> None:
+        """Called after the optimiser steps of an update (e.g. slow targets of a method)."""

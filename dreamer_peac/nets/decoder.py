@@ -1,0 +1,40 @@
+"""Observation decoders: the mean of a unit-variance Normal over the image (or state vector)."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .heads import mlp
+
+
+class ConvDecoder(nn.Module):
+    """Linear(F -> 32d) -> (32d,1,1) -> ConvT k5/5/6/6 s2, channels 4d, 2d, d, 3: 1 -> 5 -> 13 -> 30 -> 64.
+    ELU between layers, none after the last. (N, F) -> (N, 3, 64, 64)."""
+
+    def __init__(self, feat_dim: int, depth: int = 48, kernels=(5, 5, 6, 6), out_ch: int = 3):
+        super().__init__()
+        self.embed = nn.Linear(feat_dim, 32 * depth)
+        chans = [32 * depth, 4 * depth, 2 * depth, depth, out_ch]
+        layers = []
+        for i, k in enumerate(kernels):
+            layers.append(nn.ConvTranspose2d(chans[i], chans[i + 1], k, stride=2))
+            if i < len(kernels) - 1:
+                layers.append(nn.ELU())
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, feat: torch.Tensor, channels_last: bool = False) -> torch.Tensor:
+        x = self.embed(feat)[:, :, None, None]
+        if channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.net(x)
+
+
+class MLPDecoder(nn.Module):
+    """(N, F) -> (N, D) mean of the state vector."""
+
+    def __init__(self, feat_dim: int, out_dim: int, layers: int, units: int):
+        super().__init__()
+        self.net = mlp(feat_dim, out_dim, layers, units)
+
+    def forward(self, feat: torch.Tensor, channels_last: bool = False) -> torch.Tensor:
+        return self.net(feat)

@@ -1,0 +1,87 @@
+"""Distributions used by the world model and the actor (pure torch, no state)."""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+Tensor = torch.Tensor
+_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def unit_normal_nll(mean: Tensor, target: Tensor, event_dims: int) -> Tensor:
+    """-log N(target; mean, 1), summed over the last `event_dims` dims. Returns the batch shape."""
+    nll = 0.5 * (target - mean).square() + _LOG_SQRT_2PI
+    return nll.flatten(-event_dims).sum(-1) if event_dims else nll
+
+
+def onehot_st_sample(logits: Tensor) -> Tensor:
+    """One-hot sample of a categorical per row of the last dim, with straight-through gradients:
+    sample + probs - sg(probs) (DreamerV2 OneHotDist). logits (..., C) -> (..., C)."""
+    probs = logits.softmax(-1)
+    index = torch.multinomial(probs.reshape(-1, probs.shape[-1]).float(), 1)
+    sample = F.one_hot(index.squeeze(-1), probs.shape[-1]).reshape(probs.shape).to(probs.dtype)
+    return sample + probs - probs.detach()
+
+
+def onehot_mode(logits: Tensor) -> Tensor:
+    return F.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
+
+
+def categorical_kl(lhs_logits: Tensor, rhs_logits: Tensor) -> Tensor:
+    """KL(lhs || rhs) of independent categoricals (..., S, C), summed over the S latents -> (...)."""
+    lhs_logp = lhs_logits.float().log_softmax(-1)
+    rhs_logp = rhs_logits.float().log_softmax(-1)
+    return (lhs_logp.exp() * (lhs_logp - rhs_logp)).sum((-2, -1))
+
+
+def kl_balanced(post_logits: Tensor, prior_logits: Tensor, balance: float, free: float):
+    """DreamerV2 KL balancing with free nats averaged over the batch (forward=False, free_avg):
+        (1-balance) * max(mean KL(post || sg(prior)), free) + balance * max(mean KL(sg(post) || prior), free)
+    Returns (loss 0-d, per-step KL(post || prior) with gradient, shape (B,T))."""
+    kl_lhs = categorical_kl(post_logits, prior_logits.detach())
+    kl_rhs = categorical_kl(post_logits.detach(), prior_logits)
+    loss = (1 - balance) * kl_lhs.mean().clamp(min=free) + balance * kl_rhs.mean().clamp(min=free)
+    return loss, kl_lhs
+
+
+class TruncNormal:
+    """Normal(loc, scale) truncated to [-1, 1] with reparameterised samples (inverse-CDF method).
+
+    DreamerV2's actor: loc = tanh(x_mean), scale = 2 * sigmoid(x_std / 2) + min_std. Samples are clipped
+    to [-1 + 1e-6, 1 - 1e-6] with a straight-through gradient (as DreamerV2's SafeTruncatedNormal).
+    """
+
+    def __init__(self, loc: Tensor, scale: Tensor, low: float = -1.0, high: float = 1.0):
+        self.loc, self.scale, self.low, self.high = loc, scale, low, high
+        normal = torch.distributions.Normal(torch.zeros_like(loc), torch.ones_like(loc))
+        self._normal = normal
+        self.alpha = (low - loc) / scale
+        self.beta = (high - loc) / scale
+        self.cdf_a = normal.cdf(self.alpha)
+        self.cdf_b = normal.cdf(self.beta)
+        self.z = (self.cdf_b - self.cdf_a).clamp(min=1e-8)
+
+    def rsample(self) -> Tensor:
+        eps = 1e-6
+        u = torch.rand_like(self.loc)
+        p = (self.cdf_a + u * self.z).clamp(eps, 1 - eps)
+        x = self.loc + self.scale * math.sqrt(2) * torch.erfinv(2 * p - 1)
+        clipped = x.clamp(self.low + eps, self.high - eps)
+        return x + (clipped - x).detach()
+
+    def mode(self) -> Tensor:
+        return self.loc.clamp(self.low, self.high)
+
+    def log_prob(self, x: Tensor) -> Tensor:
+        """Summed over the action dim -> (...)."""
+        logp = self._normal.log_prob((x - self.loc) / self.scale) - self.scale.log() - self.z.log()
+        return logp.sum(-1)
+
+    def entropy(self) -> Tensor:
+        """Summed over the action dim -> (...). H = log(sqrt(2 pi e) sigma Z) + (a phi(a) - b phi(b)) / 2Z."""
+        pdf = lambda v: torch.exp(-0.5 * v * v) / math.sqrt(2 * math.pi)
+        ent = (_LOG_SQRT_2PI + 0.5 + self.scale.log() + self.z.log()
+               + (self.alpha * pdf(self.alpha) - self.beta * pdf(self.beta)) / (2 * self.z))
+        return ent.sum(-1)

@@ -1,0 +1,42 @@
+"""Observation encoders: 4-layer CNN on 64x64x3 frames, or an MLP on a state vector."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .heads import mlp
+
+
+def preprocess_image(image: torch.Tensor) -> torch.Tensor:
+    """uint8 (..., 3, H, W) -> float in [-0.5, 0.5]."""
+    return image.float() / 255.0 - 0.5
+
+
+class ConvEncoder(nn.Module):
+    """Conv k4 s2 ELU x4, channels d, 2d, 4d, 8d: 64 -> 31 -> 14 -> 6 -> 2, so 8d*2*2 (1536 for d=48).
+    (N, 3, 64, 64) float -> (N, E)."""
+
+    def __init__(self, depth: int = 48, kernel: int = 4, in_ch: int = 3, size: int = 64):
+        super().__init__()
+        layers, ch = [], in_ch
+        for i in range(4):
+            layers += [nn.Conv2d(ch, depth * 2 ** i, kernel, stride=2), nn.ELU()]
+            ch = depth * 2 ** i
+            size = (size - kernel) // 2 + 1
+        self.net = nn.Sequential(*layers)
+        self.out_dim = ch * size * size
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).flatten(1)
+
+
+class MLPEncoder(nn.Module):
+    """State vector (N, D) -> (N, units) through `layers` ELU layers."""
+
+    def __init__(self, inp: int, layers: int, units: int):
+        super().__init__()
+        self.net = nn.Sequential(mlp(inp, units, layers - 1, units), nn.ELU())
+        self.out_dim = units
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.float())

@@ -1,0 +1,55 @@
+"""MLP heads: reward / critic / LBS (4x400 ELU), the actor and the PEAC discriminator."""
+from __future__ import annotations
+
+from typing import Type
+
+import torch
+from torch import nn
+
+from .dists import TruncNormal
+
+
+def mlp(inp: int, out: int, layers: int, units: int, act: Type[nn.Module] = nn.ELU) -> nn.Sequential:
+    """`layers` hidden Linear+act layers of `units`, then Linear(units -> out)."""
+    mods, dim = [], inp
+    for _ in range(layers):
+        mods += [nn.Linear(dim, units), act()]
+        dim = units
+    mods.append(nn.Linear(dim, out))
+    return nn.Sequential(*mods)
+
+
+class ScalarHead(nn.Module):
+    """MLP(inp -> 1): the mean of a unit-variance Normal (reward, critic, LBS). (..., inp) -> (...)."""
+
+    def __init__(self, inp: int, layers: int, units: int):
+        super().__init__()
+        self.net = mlp(inp, 1, layers, units)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).squeeze(-1)
+
+
+class Actor(nn.Module):
+    """DreamerV2 actor: MLP(inp -> 2A), truncated normal with tanh mean, std = init*sigmoid(s/2) + min."""
+
+    def __init__(self, inp: int, act_dim: int, layers: int, units: int, init_std: float = 2.0,
+                 min_std: float = 0.1):
+        super().__init__()
+        self.net = mlp(inp, 2 * act_dim, layers, units)
+        self.init_std, self.min_std = init_std, min_std
+
+    def forward(self, x: torch.Tensor) -> TruncNormal:
+        mean, std = self.net(x).float().chunk(2, -1)
+        return TruncNormal(torch.tanh(mean), self.init_std * torch.sigmoid(std / 2) + self.min_std)
+
+
+class Discriminator(nn.Module):
+    """PEAC embodiment discriminator q(e | h, s): MLP F -> units -> units -> N, ReLU. (..., F) -> logits."""
+
+    def __init__(self, inp: int, num_classes: int, units: int):
+        super().__init__()
+        self.net = mlp(inp, num_classes, 2, units, act=nn.ReLU)
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.net(feat)

@@ -1,0 +1,443 @@
+"""Episode replay on memory-mapped files.
+
+Layout of the storage directory (one per run, `runs/<name>/replay/`):
+
+    spec.json         keys, shapes, dtypes, capacity and a storage id (written once)
+    index.json        committed episodes [seq, start, length], write position, counters (atomic)
+    <key>.bin         one preallocated sparse file per key: `capacity` steps of that key (a ring)
+
+Steps arrive one at a time per worker stream. Each worker's current episode lives in a small RAM
+buffer and is written contiguously into the ring when its next episode starts (`is_first=True`) or on
+`flush()`. An episode that does not fit before the end of the ring goes to the start; the episodes left
+in the skipped tail are evicted with the others, so the oldest episodes always go first and a window
+never reads unwritten data or crosses an episode boundary.
+
+Frames live in the page cache, not in the process heap: the files can be larger than RAM (2M frames of
+64x64x3 are 24.6 GB). Only the index (a few numbers per episode) is kept in Python.
+
+Crash safety: before a commit overwrites evicted episodes, the index without them is saved; the new
+episode enters the index only after its data is written and flushed. `state_dict()` is the committed
+state; `load_state_dict()` goes back to it and drops everything committed after it (and any of its
+own oldest episodes that later commits have overwritten, since their data is gone).
+"""
+from __future__ import annotations
+
+import json
+import mmap
+import os
+import queue
+import re
+import threading
+import uuid
+from collections import deque
+from pathlib import Path
+from typing import Dict, Iterator, Optional, Tuple
+
+import numpy as np
+
+FORMAT_VERSION = 1
+_KEY_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+class ReplayError(RuntimeError):
+    """Replay storage that cannot be used as asked (wrong spec, not enough data, foreign state)."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Small helpers
+# ----------------------------------------------------------------------------------------------
+def _normalize_spec(spec) -> Dict[str, Tuple[Tuple[int, ...], np.dtype]]:
+    out = {}
+    for name, (shape, dtype) in spec.items():
+        if not _KEY_RE.match(name):
+            raise ValueError(f"replay key {name!r} must match {_KEY_RE.pattern} (it names a file)")
+        shape = (shape,) if isinstance(shape, int) else tuple(int(s) for s in shape)
+        out[name] = (shape, np.dtype(dtype))
+    if "is_first" not in out:
+        out["is_first"] = ((), np.dtype(bool))
+    if out["is_first"][0] != () or out["is_first"][1] != np.dtype(bool):
+        raise ValueError(f"is_first must be ((), bool), got {out['is_first']}")
+    return out
+
+
+def _spec_json(spec) -> dict:
+    return {k: {"shape": list(s), "dtype": d.str} for k, (s, d) in sorted(spec.items())}
+
+
+def _atomic_write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# ----------------------------------------------------------------------------------------------
+# Replay
+# ----------------------------------------------------------------------------------------------
+class Replay:
+    """Whole episodes in a file-backed ring of `capacity` steps; uniform windows for training.
+
+    Args:
+      directory: storage folder (created if missing; reopened if it holds a replay).
+      spec: name -> (shape, dtype) of every per-step key. `is_first` ((), bool) is added if absent.
+      capacity: steps kept; the oldest episodes are evicted first.
+      seed: seed of the sampling RNG (its state is part of `state_dict()`).
+      max_buffer: a worker's RAM buffer is committed as an episode fragment when it reaches this many
+        steps, so a stream that never sends `is_first` cannot exhaust memory.
+      durable: msync each written range before the index names it (survives an OS crash, not only a
+        process crash).
+    """
+
+    def __init__(self, directory, spec, capacity: int, seed: int = 0, max_buffer: int = 10_000,
+                 durable: bool = True):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.spec = _normalize_spec(spec)
+        self.capacity = int(capacity)
+        if self.capacity <= 0:
+            raise ValueError(f"capacity must be > 0, got {capacity}")
+        self.max_buffer = max(1, min(int(max_buffer), self.capacity))
+        self.durable = durable
+        self._lock = threading.RLock()          # index + memmaps (commits vs. sampling)
+        self._buffer_lock = threading.Lock()    # per-worker RAM buffers
+        self._buffers: Dict[int, list] = {}
+        self._datasets: list = []
+        self._rng = np.random.default_rng(seed)
+        self._storage_id = self._open_spec()
+        self._arrays = {k: self._open_array(k, shape, dtype) for k, (shape, dtype) in self.spec.items()}
+        # index (in ring order: the leftmost episode is the oldest)
+        self._episodes: deque = deque()          # (seq, start, length)
+        self._pos = 0                            # next write position
+        self._total_steps = 0                    # steps ever committed (the run's total)
+        self._next_seq = 0                       # never reused within a storage
+        self._stored = 0                         # steps currently stored (= len)
+        self._cache_key = None
+        self._cache = None
+        self._load_index()
+
+    # -- storage -------------------------------------------------------------------------------
+    def _open_spec(self) -> str:
+        path = self.directory / "spec.json"
+        want = {"format": FORMAT_VERSION, "capacity": self.capacity, "spec": _spec_json(self.spec)}
+        if path.exists():
+            have = json.loads(path.read_text())
+            problems = []
+            if have.get("format") != FORMAT_VERSION:
+                problems.append(f"format {have.get('format')} != {FORMAT_VERSION}")
+            if have.get("capacity") != self.capacity:
+                problems.append(f"capacity {have.get('capacity')} on disk != {self.capacity} asked")
+            old, new = have.get("spec", {}), want["spec"]
+            for k in sorted(set(old) | set(new)):
+                if old.get(k) != new.get(k):
+                    problems.append(f"key {k!r}: on disk {old.get(k)} != asked {new.get(k)}")
+            if problems:
+                raise ReplayError(
+                    f"replay storage {self.directory} was created with a different layout: "
+                    + "; ".join(problems)
+                    + ". Use another directory, or delete this one to start an empty replay.")
+            return have["id"]
+        want["id"] = uuid.uuid4().hex
+        _atomic_write_json(path, want)
+        return want["id"]
+
+    def _open_array(self, key, shape, dtype) -> np.memmap:
+        path = self.directory / f"{key}.bin"
+        nbytes = self.capacity * int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if not path.exists():
+            with open(path, "wb") as f:
+                f.truncate(nbytes)               # sparse: costs no disk until written
+        elif path.stat().st_size != nbytes:
+            raise ReplayError(f"{path} has {path.stat().st_size} bytes, expected {nbytes} "
+                              f"({self.capacity} x {shape} {dtype}); the storage is damaged")
+        if nbytes == 0:
+            return np.zeros((self.capacity,) + shape, dtype)
+        return np.memmap(path, dtype=dtype, mode="r+", shape=(self.capacity,) + shape)
+
+    def _load_index(self) -> None:
+        path = self.directory / "index.json"
+        if not path.exists():
+            self._save_index()
+            return
+        data = json.loads(path.read_text())
+        self._set_index(data)
+
+    def _set_index(self, data: dict) -> None:
+        self._episodes = deque(tuple(int(x) for x in e) for e in data["episodes"])
+        self._pos = int(data["pos"])
+        self._total_steps = int(data["total_steps"])
+        self._next_seq = int(data["next_seq"])
+        self._stored = sum(e[2] for e in self._episodes)
+        self._cache_key = None
+
+    def _index_dict(self) -> dict:
+        return {"episodes": [list(e) for e in self._episodes], "pos": self._pos,
+                "total_steps": self._total_steps, "next_seq": self._next_seq}
+
+    def _save_index(self) -> None:
+        _atomic_write_json(self.directory / "index.json", self._index_dict())
+
+    def _sync_range(self, start: int, stop: int) -> None:
+        for arr in self._arrays.values():
+            if not isinstance(arr, np.memmap):
+                continue
+            step_bytes = arr.strides[0]
+            lo = (start * step_bytes) // mmap.PAGESIZE * mmap.PAGESIZE
+            hi = stop * step_bytes
+            if hi > lo:
+                arr._mmap.flush(lo, hi - lo)     # msync of the written pages only
+
+    # -- adding --------------------------------------------------------------------------------
+    def add(self, step: Dict[str, np.ndarray], worker: int = 0) -> None:
+        """Append one step of `worker`'s stream. `is_first=True` commits the worker's previous episode.
+
+        `step` must hold every spec key except, optionally, `is_first` (default False); other keys are
+        ignored. Values are copied. A stream whose first step (or first after `flush`) is not
+        `is_first` is stored as an episode fragment whose first step has `is_first=False`.
+        """
+        is_first = bool(np.asarray(step.get("is_first", False)))
+        row = {}
+        for key, (shape, dtype) in self.spec.items():
+            if key == "is_first":
+                row[key] = np.bool_(is_first)
+                continue
+            if key not in step:
+                raise KeyError(f"replay step is missing key {key!r}; it has {sorted(step)}")
+            value = step[key]
+            if hasattr(value, "detach"):         # a torch tensor
+                value = value.detach().cpu().numpy()
+            arr = np.asarray(value)
+            if arr.shape != shape:
+                raise ValueError(f"replay key {key!r}: expected shape {shape}, got {arr.shape}")
+            try:
+                row[key] = arr.astype(dtype, casting="same_kind", copy=True)
+            except TypeError as exc:
+                raise TypeError(f"replay key {key!r}: cannot store {arr.dtype} as {dtype}: {exc}") from None
+        with self._buffer_lock:
+            buf = self._buffers.setdefault(worker, [])
+            if is_first and buf:
+                self._commit(buf)
+                buf = self._buffers[worker] = []
+            buf.append(row)
+            if len(buf) >= self.max_buffer:
+                self._commit(buf)
+                self._buffers[worker] = []
+
+    def flush(self, worker: Optional[int] = None) -> None:
+        """Commit the buffered steps of one worker (or of all workers when `worker` is None)."""
+        with self._buffer_lock:
+            workers = list(self._buffers) if worker is None else [worker]
+            for w in workers:
+                buf = self._buffers.get(w)
+                if buf:
+                    self._commit(buf)
+                self._buffers[w] = []
+
+    def _commit(self, rows: list) -> None:
+        length = len(rows)
+        if length > self.capacity:
+            raise ReplayError(f"episode of {length} steps does not fit a replay of {self.capacity} steps")
+        data = {k: np.stack([r[k] for r in rows]) for k in self.spec}
+        with self._lock:
+            start = self._pos
+            evicted = False
+            if start + length > self.capacity:   # does not fit before the end: go to the start
+                while self._episodes and self._episodes[0][1] >= self._pos:
+                    self._evict()                # the skipped tail holds the oldest episodes
+                    evicted = True
+                start = 0
+            stop = start + length
+            while self._episodes and self._episodes[0][1] < stop and \
+                    self._episodes[0][1] + self._episodes[0][2] > start:
+                self._evict()
+                evicted = True
+            if evicted:                          # never let the index name overwritten data
+                self._save_index()
+            for key, arr in self._arrays.items():
+                arr[start:stop] = data[key]
+            if self.durable:
+                self._sync_range(start, stop)
+            self._episodes.append((self._next_seq, start, length))
+            self._next_seq += 1
+            self._pos = stop
+            self._total_steps += length
+            self._stored += length
+            self._cache_key = None
+            self._save_index()
+
+    def _evict(self) -> None:
+        _, _, length = self._episodes.popleft()
+        self._stored -= length
+
+    # -- sampling ------------------------------------------------------------------------------
+    def _windows(self, length: int):
+        """(starts, counts, cumulative counts) of the episodes that hold a window of `length`."""
+        if self._cache_key != length:
+            eps = np.asarray(self._episodes, np.int64).reshape(-1, 3)
+            ok = eps[:, 2] >= length
+            starts, counts = eps[ok, 1], eps[ok, 2] - length + 1
+            self._cache = (starts, counts, np.cumsum(counts))
+            self._cache_key = length
+        return self._cache
+
+    def ready(self, length: int) -> bool:
+        """Whether at least one committed episode has `length` steps (so `sample` can run)."""
+        with self._lock:
+            return bool(len(self._windows(length)[0]))
+
+    def sample(self, batch: int, length: int) -> Dict[str, np.ndarray]:
+        """`batch` windows of `length` steps, uniform over all windows inside committed episodes."""
+        with self._lock:
+            starts, counts, cum = self._windows(length)
+            if not len(starts):
+                longest = max((e[2] for e in self._episodes), default=0)
+                raise ReplayError(
+                    f"cannot sample windows of {length} steps: no committed episode is that long "
+                    f"({len(self._episodes)} episodes, {self._stored} steps, longest {longest}). "
+                    f"Add more steps, or check ready(length) first.")
+            r = self._rng.integers(0, cum[-1], size=batch)
+            ep = np.searchsorted(cum, r, side="right")
+            first = starts[ep] + r - (cum[ep] - counts[ep])
+            idx = first[:, None] + np.arange(length)[None, :]
+            return {k: np.asarray(arr[idx]) for k, arr in self._arrays.items()}
+
+    def dataset(self, batch: int, length: int, device="cpu", prefetch: int = 2) -> "Prefetcher":
+        """An iterator of torch batches (B, T, ...) sampled by a background thread."""
+        ds = Prefetcher(self, batch, length, device, prefetch)
+        self._datasets.append(ds)
+        return ds
+
+    # -- state ---------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._stored
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self._episodes)
+
+    @property
+    def total_steps(self) -> int:
+        """Steps ever committed to this replay (evicted ones included)."""
+        return self._total_steps
+
+    def state_dict(self) -> dict:
+        """The committed state (index and sampling RNG; no frame data). Buffered steps are not in it."""
+        with self._lock:
+            sd = self._index_dict()
+            sd.update(format=FORMAT_VERSION, storage_id=self._storage_id, capacity=self.capacity,
+                      rng=self._rng.bit_generator.state)
+            return sd
+
+    def load_state_dict(self, sd: dict) -> dict:
+        """Go back to the state `sd` was taken in. Returns counts of what was dropped.
+
+        Episodes committed after `sd` are discarded (their space is reused), and so are `sd`'s
+        oldest episodes that later commits overwrote. Buffered (uncommitted) steps are dropped.
+        """
+        if sd.get("storage_id") != self._storage_id:
+            raise ReplayError(
+                f"this replay state belongs to another storage (id {sd.get('storage_id')}), not to "
+                f"{self.directory} (id {self._storage_id}); was the replay directory deleted or replaced?")
+        if sd.get("capacity") != self.capacity:
+            raise ReplayError(f"replay state has capacity {sd.get('capacity')}, storage {self.capacity}")
+        with self._buffer_lock, self._lock:
+            present = set(self._episodes)
+            wanted = [tuple(int(x) for x in e) for e in sd["episodes"]]
+            kept = [e for e in wanted if e in present]
+            newer = sum(1 for e in self._episodes if e[0] >= int(sd["next_seq"]))
+            next_seq = max(self._next_seq, int(sd["next_seq"]))
+            self._set_index(dict(episodes=kept, pos=sd["pos"], total_steps=sd["total_steps"],
+                                 next_seq=next_seq))
+            self._rng.bit_generator.state = sd["rng"]
+            self._buffers = {}
+            self._save_index()
+            return {"discarded_newer": newer, "lost_overwritten": len(wanted) - len(kept)}
+
+    def close(self) -> None:
+        for ds in self._datasets:
+            ds.close()
+        self._datasets = []
+        with self._lock:
+            for arr in self._arrays.values():
+                if isinstance(arr, np.memmap):
+                    arr.flush()
+            self._arrays = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# Background sampling
+# ----------------------------------------------------------------------------------------------
+class Prefetcher(Iterator):
+    """Iterator of torch batches filled by a daemon thread (numpy sampling, torch.from_numpy, pinned
+    memory on CUDA). The host-to-device copy is issued non-blocking on the consumer's thread so it
+    runs on the stream the model uses. The thread starts on the first `next()`."""
+
+    def __init__(self, replay: Replay, batch: int, length: int, device="cpu", prefetch: int = 2):
+        import torch
+
+        self._torch = torch
+        self.replay, self.batch, self.length = replay, batch, length
+        self.device = torch.device(device)
+        self._pin = self.device.type == "cuda"
+        self._queue: queue.Queue = queue.Queue(maxsize=max(1, prefetch))
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+
+    def _work(self) -> None:
+        torch = self._torch
+        while not self._stop.is_set():
+            try:
+                arrays = self.replay.sample(self.batch, self.length)
+                item = {k: torch.from_numpy(v) for k, v in arrays.items()}
+                if self._pin:
+                    item = {k: v.pin_memory() for k, v in item.items()}
+            except BaseException as exc:  # handed to the consumer
+                item = exc
+            while not self._stop.is_set():
+                try:
+                    self._queue.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if isinstance(item, BaseException):
+                return
+
+    def __next__(self):
+        if self._stop.is_set():
+            raise StopIteration
+        if self._thread is None:
+            if not self.replay.ready(self.length):
+                self.replay.sample(self.batch, self.length)  # raises the explanatory ReplayError
+            self._thread = threading.Thread(target=self._work, name="replay-prefetch", daemon=True)
+            self._thread.start()
+        while True:
+            try:
+                item = self._queue.get(timeout=1.0)
+                break
+            except queue.Empty:
+                if not self._thread.is_alive():
+                    raise ReplayError("replay prefetch thread stopped") from None
+        if isinstance(item, BaseException):
+            raise item
+        if self.device.type != "cpu":
+            item = {k: v.to(self.device, non_blocking=True) for k, v in item.items()}
+        return item
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        while not self._queue.empty():
+            self._queue.get_nowait()

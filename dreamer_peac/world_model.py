@@ -1,0 +1,120 @@
+"""DreamerV2 world model: encoder, RSSM, decoder and (outside pre-training) a reward head.
+
+Loss (per update, means over B and T):
+    image_scale * NLL(decoder) + reward_scale * NLL(reward) [+ discount NLL] + kl_scale * KL_balanced
+Heads not listed in `grad_heads` are trained on detached features (they do not shape the model).
+Pre-training builds no reward head at all: it structurally cannot use an env reward.
+"""
+from __future__ import annotations
+
+from typing import Dict, List, Tuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .nets import (RSSM, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, ScalarHead, kl_balanced,
+                   preprocess_image, unit_normal_nll)
+
+Tensor = torch.Tensor
+
+
+class WorldModel(nn.Module):
+    def __init__(self, cfg, obs_space: Dict[str, tuple], act_dim: int):
+        super().__init__()
+        m = cfg.model
+        self.cfg = m
+        self.obs_key = "image" if m.obs == "pixels" else "state"
+        if self.obs_key not in obs_space:
+            raise ValueError(f"model.obs={m.obs} needs obs key {self.obs_key!r}; got {sorted(obs_space)}")
+        obs_shape = tuple(obs_space[self.obs_key][0])
+        self.obs_shape = obs_shape
+        if self.obs_key == "image":
+            self.encoder = ConvEncoder(m.encoder.cnn_depth, m.encoder.cnn_kernel, obs_shape[0], obs_shape[-1])
+        else:
+            self.encoder = MLPEncoder(int(np.prod(obs_shape)), m.encoder.mlp_layers, m.encoder.mlp_units)
+        r = m.rssm
+        self.rssm = RSSM(self.encoder.out_dim, act_dim, r.deter, r.hidden, r.stoch, r.classes)
+        self.feat_dim = self.rssm.feat_dim
+        if self.obs_key == "image":
+            self.decoder = ConvDecoder(self.feat_dim, m.decoder.cnn_depth, m.decoder.cnn_kernels, obs_shape[0])
+        else:
+            self.decoder = MLPDecoder(self.feat_dim, int(np.prod(obs_shape)), m.decoder.mlp_layers,
+                                      m.decoder.mlp_units)
+        self.reward = ScalarHead(self.feat_dim, m.head_layers, m.head_units) if cfg.phase != "pretrain" else None
+        self.discount = ScalarHead(self.feat_dim, m.head_layers, m.head_units) if m.discount_head else None
+        self.channels_last = False
+
+    # ---- observations ------------------------------------------------------------------------------
+    def preprocess(self, obs: Tensor) -> Tensor:
+        """(..., *obs_shape) raw -> float model input (images in [-0.5, 0.5])."""
+        return preprocess_image(obs) if self.obs_key == "image" else obs.float()
+
+    def encode(self, x: Tensor) -> Tensor:
+        """Preprocessed obs (N, *obs_shape) -> embedding (N, E); all B*T frames in one conv pass."""
+        if self.channels_last and x.dim() == 4:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.encoder(x)
+
+    def observe(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
+        """Posterior states of a batch: feat (B,T,F), deter, stoch, post/prior logits, obs (B,T,...)."""
+        obs = self.preprocess(batch[self.obs_key])
+        B, T = obs.shape[:2]
+        embed = self.encode(obs.flatten(0, 1)).unflatten(0, (B, T))
+        post = self.rssm.observe(embed, batch["action"], batch["is_first"].bool())
+        post["feat"] = self.rssm.feat(post["stoch"], post["deter"])
+        post["obs"] = obs
+        return post
+
+    # ---- heads ---------------------------------------------------------------------------------
+    def predict_reward(self, feat: Tensor) -> Tensor:
+        if self.reward is None:
+            raise RuntimeError("no reward head in phase=pretrain (pre-training never uses an env reward)")
+        return self.reward(feat).float()
+
+    def predict_discount(self, feat: Tensor) -> Tensor:
+        """gamma * P(not terminal) (discount head) or the constant gamma. (..., F) -> (...)."""
+        if self.discount is None:
+            return torch.full(feat.shape[:-1], self.cfg.discount, device=feat.device)
+        return self.cfg.discount * torch.sigmoid(self.discount(feat).float())
+
+    def decode(self, feat: Tensor) -> Tensor:
+        """(N, F) -> reconstruction mean (N, *obs_shape); all B*T at once."""
+        out = self.decoder(feat, channels_last=self.channels_last)
+        return out.reshape(out.shape[0], *self.obs_shape)
+
+    # ---- loss ----------------------------------------------------------------------------------
+    def loss(self, batch: Dict[str, Tensor], grad_heads: List[str]) -> Tuple[Tensor, Dict, Dict]:
+        """-> (loss 0-d, post dict with `kl` (B,T), metrics)."""
+        m = self.cfg
+        post = self.observe(batch)
+        feat = post["feat"]                                              # (B,T,F)
+        B, T = feat.shape[:2]
+        kl_loss, kl = kl_balanced(post["post_logits"], post["prior_logits"], m.kl_balance, m.kl_free)
+        post["kl"] = kl                                                  # (B,T)
+
+        def head_in(name):
+            return feat if name in grad_heads else feat.detach()
+
+        target = post.pop("obs").flatten(0, 1)                           # (BT, *obs)
+        recon = self.decode(head_in("decoder").flatten(0, 1))
+        if self.channels_last and target.dim() == 4:
+            target = target.contiguous(memory_format=torch.channels_last)
+        image_nll = unit_normal_nll(recon.float(), target, len(self.obs_shape)).mean()
+        loss = m.image_scale * image_nll + m.kl_scale * kl_loss
+        metrics = dict(image_nll=image_nll.detach(), kl=kl.detach().mean(), kl_loss=kl_loss.detach())
+        if self.reward is not None:
+            if "reward" not in batch:
+                raise KeyError("phase needs batch['reward'] (only pre-training batches have none)")
+            reward_nll = unit_normal_nll(self.predict_reward(head_in("reward")), batch["reward"].float(), 0).mean()
+            loss = loss + m.reward_scale * reward_nll
+            metrics["reward_nll"] = reward_nll.detach()
+        if self.discount is not None:
+            cont = 1.0 - batch.get("is_terminal", torch.zeros(B, T, device=feat.device)).float()
+            disc_logit = self.discount(head_in("discount")).float()
+            disc_nll = F.binary_cross_entropy_with_logits(disc_logit, cont)
+            loss = loss + disc_nll
+            metrics["discount_nll"] = disc_nll.detach()
+        metrics["wm_loss"] = loss.detach()
+        return loss, post, metrics

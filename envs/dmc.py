@@ -1,0 +1,282 @@
+"""DMC embodiment envs (walker / quadruped with scaled masses or damping) as gymnasium envs.
+
+One env = one embodiment of one suite, one task. The paper's DMC-pixels setting: 64x64 RGB uint8
+frames, channels first, camera 0 (walker) / 2 (quadruped), action repeat 2, 1000 control steps per
+episode (500 agent steps), actions in [-1, 1].
+
+Cost model: a 64x64 frame costs ~20 ms (walker) / ~40 ms (quadruped) on a CPU, a control step well
+under 1 ms. So the env renders exactly once per agent step (after the last repeat), reuses one camera
+(scene + pixel buffer) for the whole life of the env, and does no per-step work beyond physics, the
+optional task reward and one frame copy (into a fresh array, or into a caller-owned buffer such as the
+vector env's shared memory, see ``image_out``). The state vector is only computed with ``obs_state``.
+
+Embodiment parameters are applied by name through ``PARAM_APPLIERS`` (model arrays, scaled once after
+compilation; the model is never reset, so they persist across resets; inertia is not scaled, as in the
+official code) or ``XML_EDITORS`` (MJCF edits before compilation, for morphology suites to come).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Dict, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+
+from envs.actions import ActionProjector
+from envs.registry import EmbodimentSpec, SuiteSpec, get_suite
+from envs.rendering import chosen_backend, ensure_backend
+
+ensure_backend()   # MUJOCO_GL must be final before dm_control is imported
+
+from dm_control.mujoco.engine import Camera  # noqa: E402
+from dm_control.suite import common, quadruped, walker  # noqa: E402
+
+from envs import tasks as _tasks  # noqa: E402
+
+
+# ---------------------------------------------------------------------------------------------
+# Embodiment parameters
+# ---------------------------------------------------------------------------------------------
+def _scale_body_mass(physics, value: float) -> None:
+    physics.model.body_mass[:] = physics.model.body_mass * value     # every body; not inertia
+
+
+def _scale_dof_damping(physics, value: float) -> None:
+    physics.model.dof_damping[:] = physics.model.dof_damping * value  # every DoF
+
+
+# name -> fn(physics, value): edits of the compiled model's arrays (once, at construction)
+PARAM_APPLIERS: Dict[str, Callable[[object, float], None]] = {
+    "mass": _scale_body_mass,
+    "damping": _scale_dof_damping,
+}
+# name -> fn(xml: bytes|str, value) -> xml: MJCF edits before compilation (e.g. a torso length).
+XML_EDITORS: Dict[str, Callable[[object, float], object]] = {}
+
+
+# ---------------------------------------------------------------------------------------------
+# Domains
+# ---------------------------------------------------------------------------------------------
+def _walker_xml(task: _tasks.TaskDef):
+    return common.read_model("walker.xml"), common.ASSETS
+
+
+def _quadruped_xml(task: _tasks.TaskDef):
+    # As the suite (and URLB): floor size = time limit (20 s) x the task's speed.
+    return quadruped.make_model(floor_size=20 * task.speed), common.ASSETS
+
+
+def _walker_state(physics) -> np.ndarray:
+    # the suite's PlanarWalker observation: orientations (14), height (1), velocity (9)
+    return np.concatenate([physics.orientations(), [physics.torso_height()],
+                           physics.velocity()]).astype(np.float32)
+
+
+def _quadruped_state(physics) -> np.ndarray:
+    # the suite's Move observation: egocentric state, torso velocity, upright, imu, force/torque
+    parts = [np.asarray(v, np.float64).ravel()
+             for v in quadruped._common_observations(physics).values()]  # noqa: SLF001
+    return np.concatenate(parts).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class DomainDef:
+    physics_cls: type
+    xml: Callable
+    control_timestep: float
+    state: Callable[[object], np.ndarray]
+
+
+DOMAINS: Dict[str, DomainDef] = {
+    "walker": DomainDef(walker.Physics, _walker_xml, 0.025, _walker_state),
+    "quadruped": DomainDef(quadruped.Physics, _quadruped_xml, 0.02, _quadruped_state),
+}
+
+
+def validate_args(suite: SuiteSpec, task: str, embodiment_id, image_size, action_repeat,
+                  episode_frames, camera, shadowsize) -> Tuple[EmbodimentSpec, int]:
+    """Checks everything that can be checked without building a model. Returns (embodiment, camera)."""
+    suite.check_task(task)
+    emb = suite.embodiment(embodiment_id)
+    if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) \
+            or image_size < 1:
+        raise ValueError(f"image_size must be a positive int (e.g. 64), got {image_size!r}")
+    if isinstance(action_repeat, bool) or not isinstance(action_repeat, (int, np.integer)) \
+            or action_repeat < 1:
+        raise ValueError(f"action_repeat must be an int >= 1, got {action_repeat!r}")
+    if isinstance(episode_frames, bool) or not isinstance(episode_frames, (int, np.integer)) \
+            or episode_frames < action_repeat or episode_frames % action_repeat:
+        raise ValueError(f"episode_frames must be a positive multiple of action_repeat="
+                         f"{action_repeat}, got {episode_frames!r}")
+    if camera is None:
+        camera = suite.camera
+    if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) or camera < -1:
+        raise ValueError(f"camera must be an int camera index (-1 = free camera), got {camera!r}")
+    if isinstance(shadowsize, bool) or not isinstance(shadowsize, (int, np.integer)) \
+            or shadowsize < 0:
+        raise ValueError(f"shadowsize must be an int >= 0 (0 = the model's own), got "
+                         f"{shadowsize!r}")
+    unknown = [k for k in emb.params if k not in PARAM_APPLIERS and k not in XML_EDITORS]
+    if unknown:
+        raise ValueError(f"embodiment {emb.name!r} has parameters {unknown} that no applier knows; "
+                         f"known: {sorted(PARAM_APPLIERS) + sorted(XML_EDITORS)}")
+    return emb, int(camera)
+
+
+class DMCEnv(gym.Env):
+    """A DMC embodiment as a gymnasium env (see module doc). Built by :func:`envs.make_env`."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, suite: str, task: str, embodiment_id: int, seed: Optional[int] = 0,
+                 image_size: int = 64, action_repeat: int = 2, episode_frames: int = 1000,
+                 reward_free: bool = False, obs_state: bool = False, shadowsize: int = 0,
+                 camera: Optional[int] = None, obs_scale: bool = False,
+                 render_mode: Optional[str] = "rgb_array"):
+        spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
+        if spec.kind != "dmc" or spec.domain not in DOMAINS:
+            raise ValueError(f"suite {spec.name!r} is not a DMC suite; DMC domains: {list(DOMAINS)}")
+        emb, camera = validate_args(spec, task, embodiment_id, image_size, action_repeat,
+                                    episode_frames, camera, shadowsize)
+        self.suite, self.embodiment, self.task_name = spec, emb, task
+        self.reward_free = bool(reward_free)
+        self.render_mode = render_mode
+        self.render_backend = chosen_backend()
+        domain = DOMAINS[spec.domain]
+        taskdef = _tasks.get_task(spec.domain, task)
+
+        # --- model: MJCF edits, compile, array edits (once; reset never touches the model) ---
+        xml, assets = domain.xml(taskdef)
+        for k, v in emb.params.items():
+            if k in XML_EDITORS:
+                xml = XML_EDITORS[k](xml, v)
+        physics = domain.physics_cls.from_xml_string(xml, assets)
+        for k, v in emb.params.items():
+            if k in PARAM_APPLIERS:
+                PARAM_APPLIERS[k](physics, v)
+        if shadowsize:
+            physics.model.vis.quality.shadowsize = int(shadowsize)   # before the GL context exists
+        ncam = physics.model.ncam
+        if camera >= ncam:
+            raise ValueError(f"camera {camera} does not exist in the {spec.domain} model; valid "
+                             f"cameras: -1 (free), 0..{ncam - 1}")
+        maxsize = min(physics.model.vis.global_.offwidth, physics.model.vis.global_.offheight)
+        if image_size > maxsize:
+            raise ValueError(f"image_size {image_size} exceeds the model's off-screen buffer; "
+                             f"valid sizes: 1..{maxsize}")
+        self.physics = physics
+        self._domain, self._task = domain, taskdef
+        self._reward_fn = None if self.reward_free else taskdef.reward
+        self._n_sub_steps = int(round(domain.control_timestep / physics.model.opt.timestep))
+        self._action_repeat = int(action_repeat)
+        self._max_steps = int(episode_frames) // int(action_repeat)
+        self._obs_state = bool(obs_state)
+        self._obs_scale = bool(obs_scale)
+        self._size = int(image_size)
+        self._camera_id = camera
+        self._camera: Optional[Camera] = None          # created on first render (GL context)
+        self._random = np.random.RandomState(seed)
+        self._elapsed = 0
+        self._needs_reset = True
+        self.image_out: Optional[np.ndarray] = None   # optional caller buffer (3,H,W) uint8
+        self._last_image: Optional[np.ndarray] = None
+
+        # --- spaces ---
+        native = int(physics.model.nu)
+        self.projector = ActionProjector(native, spec.action_dim)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
+        spaces = {
+            "image": gym.spaces.Box(0, 255, (3, self._size, self._size), np.uint8),
+            "embodiment_id": gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64),
+        }
+        if self._obs_state:
+            dim = domain.state(physics).shape[0]
+            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        if self._obs_scale:
+            spaces["embodiment_scale"] = gym.spaces.Box(0.0, np.inf, (), np.float32)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self._scale_obs = np.asarray(emb.scale if emb.scale is not None else np.nan, np.float32)
+        self._info = {"embodiment_id": emb.id, "embodiment_name": emb.name,
+                      "embodiment_scale": emb.scale, "embodiment_params": dict(emb.params),
+                      "split": emb.split}
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def elapsed_steps(self) -> int:
+        return self._elapsed
+
+    @property
+    def max_episode_steps(self) -> int:
+        return self._max_steps
+
+    def _render_frame(self) -> np.ndarray:
+        if self._camera is None:
+            self._camera = Camera(self.physics, height=self._size, width=self._size,
+                                  camera_id=self._camera_id)
+        rgb = self._camera.render()                 # (H, W, 3) view of the camera's own buffer
+        chw = rgb.transpose(2, 0, 1)
+        if self.image_out is not None:
+            np.copyto(self.image_out, chw)
+            return self.image_out
+        return np.ascontiguousarray(chw)
+
+    def _new_info(self) -> dict:
+        info = dict(self._info)
+        info["embodiment_params"] = dict(self.embodiment.params)
+        return info
+
+    def _observe(self) -> Dict[str, np.ndarray]:
+        image = self._render_frame()
+        self._last_image = image
+        obs = {"image": image, "embodiment_id": np.array(self.embodiment.id, np.int64)}
+        if self._obs_state:
+            obs["state"] = self._domain.state(self.physics)
+        if self._obs_scale:
+            obs["embodiment_scale"] = self._scale_obs.copy()
+        return obs
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._random = np.random.RandomState(seed)
+        with self.physics.reset_context():
+            self._task.initialize(self.physics, self._random)
+        self._elapsed = 0
+        self._needs_reset = False
+        return self._observe(), self._new_info()
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("step() called before reset() or after the episode ended "
+                               "(truncated=True); call reset()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.projector.unified_dim,):
+            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action has non-finite values: {a}")
+        ctrl = self.projector.to_native(np.clip(a, -1.0, 1.0))
+        physics, reward_fn = self.physics, self._reward_fn
+        physics.data.ctrl[:] = ctrl
+        reward = 0.0
+        for _ in range(self._action_repeat):
+            physics.step(self._n_sub_steps)
+            if reward_fn is not None:
+                reward += reward_fn(physics)
+        self._elapsed += 1
+        truncated = self._elapsed >= self._max_steps
+        self._needs_reset = truncated
+        return self._observe(), float(reward), False, truncated, self._new_info()
+
+    def render(self):
+        """The last observed frame as (H, W, 3) uint8."""
+        if self._last_image is None:
+            return None
+        return self._last_image.transpose(1, 2, 0)
+
+    def close(self):
+        cam, self._camera = self._camera, None
+        if cam is not None:
+            cam._scene.free()  # noqa: SLF001 (dm_control frees it the same way)
+        physics = self.__dict__.pop("physics", None)
+        if physics is not None:
+            physics.free()

@@ -1,0 +1,69 @@
+"""Config: presets, dotted overrides, errors that name the key, resume rules."""
+import pytest
+
+from dreamer_peac.config import (Config, ConfigError, config_from_dict, diff_keys, is_shape_key, load_config,
+                                 load_saved_config, save_config, to_dict)
+from dreamer_peac.cli import expand_aliases
+
+
+def test_defaults_are_the_papers():
+    cfg = load_config([])
+    assert cfg.model.rssm.deter == 200 and cfg.model.rssm.stoch == 32 and cfg.model.rssm.classes == 32
+    assert cfg.model.kl_balance == 0.8 and cfg.model.kl_free == 1.0
+    assert cfg.model.horizon == 15 and cfg.model.lam == 0.95
+    assert cfg.model.wm_lr == 3e-4 and cfg.model.actor_lr == 8e-5 and cfg.model.opt_eps == 1e-5
+    assert cfg.train.batch_size == 50 and cfg.train.batch_length == 50 and cfg.train.seed_frames == 4000
+    assert cfg.train.train_every == 10
+
+
+def test_preset_method_and_override_layering():
+    cfg = load_config(["preset=small", "method=peac_diayn", "model.rssm.deter=100"])
+    assert cfg.preset == "small"
+    assert cfg.model.rssm.deter == 100          # explicit override beats the preset
+    assert cfg.model.rssm.stoch == 8            # from the preset
+    assert cfg.method.name == "peac_diayn" and cfg.method.actor_ent == 0.1  # method preset file
+
+
+@pytest.mark.parametrize("override, needle", [
+    (["model.rssm.foo=1"], "model.rssm.foo"),
+    (["model.rssm.deter=abc"], "model.rssm.deter"),
+    (["train.nonsense=3"], "train.nonsense"),
+    (["phase=bogus"], "phase"),
+    (["method=nope"], "nope"),
+    (["preset=huge"], "huge"),
+    (["novalue"], "novalue"),
+])
+def test_bad_overrides_name_the_key(override, needle):
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+        load_config(override)
+
+
+def test_finetune_requires_snapshot():
+    with pytest.raises(ConfigError, match="snapshot"):
+        load_config(["phase=finetune"])
+
+
+def test_saved_config_round_trip(tmp_path):
+    cfg = load_config(["preset=small", "seed=3", "env.suite=quadruped_mass"])
+    save_config(cfg, tmp_path / "config.yaml")
+    back = load_saved_config(tmp_path / "config.yaml")
+    assert to_dict(back) == to_dict(cfg)
+    assert to_dict(config_from_dict(to_dict(cfg))) == to_dict(cfg)
+    # a saved file with an unknown key is an error too
+    (tmp_path / "bad.yaml").write_text("model:\n  bogus: 1\n")
+    with pytest.raises(ConfigError, match="bogus"):
+        load_saved_config(tmp_path / "bad.yaml")
+
+
+def test_resume_layering_and_shape_keys():
+    old = load_config(["preset=small"])
+    new = load_config(["train.frames=5000", "model.rssm.deter=32"], base=old)
+    changed = diff_keys(old, new)
+    assert set(changed) == {"train.frames", "model.rssm.deter"}
+    assert is_shape_key("model.rssm.deter") and not is_shape_key("train.frames")
+    assert new.model.rssm.stoch == old.model.rssm.stoch  # the base's preset values stay
+
+
+def test_aliases():
+    assert expand_aliases(["suite=walker_mass", "task=walk", "frames=10", "model.horizon=3"]) == [
+        "env.suite=walker_mass", "env.task=walk", "train.frames=10", "model.horizon=3"]
