@@ -167,6 +167,11 @@ class Progress:
         if delta > 0:
             self._bar.update(delta)
 
+    def write(self, msg: str) -> None:
+        """Print a line above the bar (plain print when disabled)."""
+        from tqdm import tqdm
+        tqdm.write(msg)
+
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()

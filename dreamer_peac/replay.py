@@ -31,7 +31,8 @@ import threading
 import uuid
 from collections import deque
 from pathlib import Path
-from typing import Dict, Iterator, Optional, Tuple
+from collections.abc import Iterator
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -78,6 +79,35 @@ def _atomic_write_json(path: Path, data: dict) -> None:
         os.close(fd)
 
 
+class _EpisodeBuffer:
+    """One worker's current episode in RAM: an array per key that grows by doubling (and is reused)."""
+
+    def __init__(self, spec, limit: int):
+        self.limit = limit
+        self.size = 0
+        self.arrays = {k: np.empty((0,) + shape, dtype) for k, (shape, dtype) in spec.items()}
+
+    def __len__(self) -> int:
+        return self.size
+
+    def append(self, row: dict) -> None:
+        if self.size == len(self.arrays["is_first"]):
+            grown = min(max(64, 2 * self.size), self.limit)
+            for key, old in self.arrays.items():
+                new = np.empty((grown,) + old.shape[1:], old.dtype)
+                new[: self.size] = old[: self.size]
+                self.arrays[key] = new
+        for key, value in row.items():
+            self.arrays[key][self.size] = value
+        self.size += 1
+
+    def view(self) -> dict:
+        return {k: a[: self.size] for k, a in self.arrays.items()}
+
+    def clear(self) -> None:
+        self.size = 0
+
+
 # ----------------------------------------------------------------------------------------------
 # Replay
 # ----------------------------------------------------------------------------------------------
@@ -107,7 +137,7 @@ class Replay:
         self.durable = durable
         self._lock = threading.RLock()          # index + memmaps (commits vs. sampling)
         self._buffer_lock = threading.Lock()    # per-worker RAM buffers
-        self._buffers: Dict[int, list] = {}
+        self._buffers: Dict[int, _EpisodeBuffer] = {}
         self._datasets: list = []
         self._rng = np.random.default_rng(seed)
         self._storage_id = self._open_spec()
@@ -202,10 +232,9 @@ class Replay:
         `is_first` is stored as an episode fragment whose first step has `is_first=False`.
         """
         is_first = bool(np.asarray(step.get("is_first", False)))
-        row = {}
+        row = {"is_first": is_first}
         for key, (shape, dtype) in self.spec.items():
             if key == "is_first":
-                row[key] = np.bool_(is_first)
                 continue
             if key not in step:
                 raise KeyError(f"replay step is missing key {key!r}; it has {sorted(step)}")
@@ -215,19 +244,18 @@ class Replay:
             arr = np.asarray(value)
             if arr.shape != shape:
                 raise ValueError(f"replay key {key!r}: expected shape {shape}, got {arr.shape}")
-            try:
-                row[key] = arr.astype(dtype, casting="same_kind", copy=True)
-            except TypeError as exc:
-                raise TypeError(f"replay key {key!r}: cannot store {arr.dtype} as {dtype}: {exc}") from None
+            if not np.can_cast(arr.dtype, dtype, casting="same_kind"):
+                raise TypeError(f"replay key {key!r}: cannot store {arr.dtype} values as {dtype}")
+            row[key] = arr
         with self._buffer_lock:
-            buf = self._buffers.setdefault(worker, [])
-            if is_first and buf:
+            buf = self._buffers.get(worker)
+            if buf is None:
+                buf = self._buffers[worker] = _EpisodeBuffer(self.spec, self.max_buffer)
+            if is_first and len(buf):
                 self._commit(buf)
-                buf = self._buffers[worker] = []
             buf.append(row)
             if len(buf) >= self.max_buffer:
                 self._commit(buf)
-                self._buffers[worker] = []
 
     def flush(self, worker: Optional[int] = None) -> None:
         """Commit the buffered steps of one worker (or of all workers when `worker` is None)."""
@@ -235,16 +263,14 @@ class Replay:
             workers = list(self._buffers) if worker is None else [worker]
             for w in workers:
                 buf = self._buffers.get(w)
-                if buf:
+                if buf is not None and len(buf):
                     self._commit(buf)
-                self._buffers[w] = []
 
-    def _commit(self, rows: list) -> None:
-        length = len(rows)
-        if length > self.capacity:
-            raise ReplayError(f"episode of {length} steps does not fit a replay of {self.capacity} steps")
-        data = {k: np.stack([r[k] for r in rows]) for k in self.spec}
-        with self._lock:
+    def _commit(self, buf: "_EpisodeBuffer") -> None:
+        """Write a worker's buffered steps into the ring as one episode and empty the buffer."""
+        length = len(buf)
+        data = buf.view()
+        with self._lock:                         # 1. make room; samplers never see the region again
             start = self._pos
             evicted = False
             if start + length > self.capacity:   # does not fit before the end: go to the start
@@ -257,23 +283,28 @@ class Replay:
                     self._episodes[0][1] + self._episodes[0][2] > start:
                 self._evict()
                 evicted = True
-            if evicted:                          # never let the index name overwritten data
+            self._pos = stop                     # reserved: no index entry points into [start, stop)
+            if evicted:                          # never let the index on disk name overwritten data
                 self._save_index()
-            for key, arr in self._arrays.items():
-                arr[start:stop] = data[key]
-            if self.durable:
-                self._sync_range(start, stop)
+        # 2. write (and msync) outside the lock, so sampling goes on meanwhile; commits are
+        #    serialised by the buffer lock that the caller holds
+        for key, arr in self._arrays.items():
+            arr[start:stop] = data[key]
+        if self.durable:
+            self._sync_range(start, stop)
+        with self._lock:                         # 3. publish
             self._episodes.append((self._next_seq, start, length))
             self._next_seq += 1
-            self._pos = stop
             self._total_steps += length
             self._stored += length
             self._cache_key = None
             self._save_index()
+        buf.clear()
 
     def _evict(self) -> None:
         _, _, length = self._episodes.popleft()
         self._stored -= length
+        self._cache_key = None
 
     # -- sampling ------------------------------------------------------------------------------
     def _windows(self, length: int):
@@ -318,6 +349,12 @@ class Replay:
         return self._stored
 
     @property
+    def buffered_bytes(self) -> int:
+        """RAM held by the workers' episode buffers (frames not yet committed)."""
+        with self._buffer_lock:
+            return sum(a.nbytes for b in self._buffers.values() for a in b.arrays.values())
+
+    @property
     def num_episodes(self) -> int:
         return len(self._episodes)
 
@@ -327,7 +364,12 @@ class Replay:
         return self._total_steps
 
     def state_dict(self) -> dict:
-        """The committed state (index and sampling RNG; no frame data). Buffered steps are not in it."""
+        """The committed state (index and sampling RNG; no frame data).
+
+        Steps still in the workers' RAM buffers are not in it: call `flush()` first when the
+        episodes in progress (or just finished, awaiting the next `is_first`) should survive a
+        resume. Batches a prefetcher sampled but nobody consumed yet are not replayed on resume.
+        """
         with self._lock:
             sd = self._index_dict()
             sd.update(format=FORMAT_VERSION, storage_id=self._storage_id, capacity=self.capacity,

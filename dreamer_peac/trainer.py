@@ -222,6 +222,7 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         ckpt_due = False
 
         def save_checkpoint():
+            replay.flush()  # commit the episodes that just ended (a new one starts with is_first)
             state = dict(version=CKPT_VERSION, config=to_dict(cfg), agent=agent.state_dict(),
                          replay=replay.state_dict(), rng=capture_rng(),
                          counters=dict(vars(counters), episodes=list(slots.episodes)))
@@ -293,8 +294,6 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         out = metrics.result()
         out["replay_steps"] = torch.tensor(float(len(replay)))
         logger.log(counters.frames, out)
-        for r in range(len(slots_ids)):
-            replay.flush(r)
         if cfg.phase == "pretrain" and counters.frames not in counters.snapshots_done:
             ckpt.save_snapshot(dict(agent=agent.state_dict(), config=to_dict(cfg), frame=counters.frames,
                                     suite=suite_signature(suite)), counters.frames)

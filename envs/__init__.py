@@ -24,14 +24,23 @@ __all__ = ["make_env", "get_suite", "list_suites", "SuiteSpec", "EmbodimentSpec"
 GYM_NAMESPACE = "dreamer_peac"
 
 
+DMC_ACTION_REPEAT = 2        # the paper's DMC-pixels setting
+DMC_EPISODE_FRAMES = 1000    # control steps per episode (500 agent steps)
+
+
 def make_env(suite: str, task: str, embodiment_id: int, seed: Optional[int] = 0,
-             image_size: int = 64, action_repeat: int = 2, episode_frames: int = 1000,
-             reward_free: bool = False, obs_state: bool = False, shadowsize: int = 0, **kw):
+             image_size: int = 64, action_repeat: Optional[int] = None,
+             episode_frames: Optional[int] = None, reward_free: bool = False,
+             obs_state: bool = False, shadowsize: int = 0, **kw):
     """Builds one embodiment env of ``suite`` (gymnasium API, see docs/contracts.md).
+
+    ``action_repeat`` / ``episode_frames`` default (None) to the suite kind's own setting: 2 / 1000 for
+    DMC; robosuite suites get them only when given (its module has its own defaults).
 
     ``reward_free=True`` (pre-training): the task reward is never computed; reward is 0.0 and info has
     no reward. Extra DMC keywords: ``camera`` (index; default the suite's), ``obs_scale`` (adds
-    ``embodiment_scale`` to the observations). All arguments are validated before any simulation.
+    ``embodiment_scale`` to the observations), ``pixels=False`` (no frames and no GL context: state
+    observations only, needs ``obs_state=True``). All arguments are validated before any simulation.
     """
     spec = get_suite(suite)
     spec.check_task(task)
@@ -39,15 +48,20 @@ def make_env(suite: str, task: str, embodiment_id: int, seed: Optional[int] = 0,
     if spec.kind == "dmc":
         from envs.dmc import DMCEnv   # imports dm_control after the backend choice
         return DMCEnv(spec, task, emb.id, seed=seed, image_size=image_size,
-                      action_repeat=action_repeat, episode_frames=episode_frames,
+                      action_repeat=DMC_ACTION_REPEAT if action_repeat is None else action_repeat,
+                      episode_frames=DMC_EPISODE_FRAMES if episode_frames is None
+                      else episode_frames,
                       reward_free=reward_free, obs_state=obs_state, shadowsize=shadowsize, **kw)
     if spec.kind == "robosuite":
         from envs.rendering import ensure_backend
         ensure_backend()
         from envs.robosuite_env import make_robosuite_env
+        if action_repeat is not None:
+            kw["action_repeat"] = action_repeat
+        if episode_frames is not None:
+            kw["episode_frames"] = episode_frames
         return make_robosuite_env(spec, emb, task, seed=seed, image_size=image_size,
                                   reward_free=reward_free, obs_state=obs_state,
-                                  action_repeat=action_repeat, episode_frames=episode_frames,
                                   shadowsize=shadowsize, **kw)
     raise ValueError(f"suite {spec.name!r} has unknown kind {spec.kind!r}; valid kinds: "
                      f"['dmc', 'robosuite']")

@@ -131,7 +131,7 @@ class DMCEnv(gym.Env):
     def __init__(self, suite: str, task: str, embodiment_id: int, seed: Optional[int] = 0,
                  image_size: int = 64, action_repeat: int = 2, episode_frames: int = 1000,
                  reward_free: bool = False, obs_state: bool = False, shadowsize: int = 0,
-                 camera: Optional[int] = None, obs_scale: bool = False,
+                 camera: Optional[int] = None, obs_scale: bool = False, pixels: bool = True,
                  render_mode: Optional[str] = "rgb_array"):
         spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
         if spec.kind != "dmc" or spec.domain not in DOMAINS:
@@ -172,6 +172,9 @@ class DMCEnv(gym.Env):
         self._max_steps = int(episode_frames) // int(action_repeat)
         self._obs_state = bool(obs_state)
         self._obs_scale = bool(obs_scale)
+        self._pixels = bool(pixels)
+        if not (self._pixels or self._obs_state):
+            raise ValueError("pixels=False needs obs_state=True (an observation must remain)")
         self._size = int(image_size)
         self._camera_id = camera
         self._camera: Optional[Camera] = None          # created on first render (GL context)
@@ -185,10 +188,10 @@ class DMCEnv(gym.Env):
         native = int(physics.model.nu)
         self.projector = ActionProjector(native, spec.action_dim)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
-        spaces = {
-            "image": gym.spaces.Box(0, 255, (3, self._size, self._size), np.uint8),
-            "embodiment_id": gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64),
-        }
+        spaces = {}
+        if self._pixels:
+            spaces["image"] = gym.spaces.Box(0, 255, (3, self._size, self._size), np.uint8)
+        spaces["embodiment_id"] = gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64)
         if self._obs_state:
             dim = domain.state(physics).shape[0]
             spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
@@ -201,6 +204,10 @@ class DMCEnv(gym.Env):
                       "split": emb.split}
 
     # ------------------------------------------------------------------------------------------
+    @property
+    def camera_id(self) -> int:
+        return self._camera_id
+
     @property
     def elapsed_steps(self) -> int:
         return self._elapsed
@@ -226,9 +233,10 @@ class DMCEnv(gym.Env):
         return info
 
     def _observe(self) -> Dict[str, np.ndarray]:
-        image = self._render_frame()
-        self._last_image = image
-        obs = {"image": image, "embodiment_id": np.array(self.embodiment.id, np.int64)}
+        obs = {}
+        if self._pixels:
+            obs["image"] = self._last_image = self._render_frame()
+        obs["embodiment_id"] = np.array(self.embodiment.id, np.int64)
         if self._obs_state:
             obs["state"] = self._domain.state(self.physics)
         if self._obs_scale:

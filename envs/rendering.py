@@ -120,19 +120,24 @@ def select_backend(log: Optional[Callable[[str], None]] = print,
 
 _lock = threading.Lock()
 _chosen: Optional[str] = None
+_chosen_line: str = ""
 
 
 def ensure_backend(log: Optional[Callable[[str], None]] = None) -> str:
     """Idempotent :func:`select_backend`: probes at most once per process and caches the result.
 
-    Called by every env factory before dm_control / robosuite are imported.
+    Called by every env factory before dm_control / robosuite are imported. With ``log``, the choice
+    is reported even when it was made earlier (so a driver can write it to its run log).
     """
-    global _chosen
+    global _chosen, _chosen_line
     with _lock:
         current = os.environ.get("MUJOCO_GL", "").strip()
-        if _chosen is not None and current == _chosen:
-            return _chosen
-        _chosen = select_backend(log=log)
+        if _chosen is None or current != _chosen:
+            lines = []
+            _chosen = select_backend(log=lines.append)
+            _chosen_line = lines[-1] if lines else f"rendering backend: {_chosen}"
+        if log is not None:
+            log(_chosen_line)
         return _chosen
 
 

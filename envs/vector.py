@@ -29,7 +29,7 @@ def _worker(index: int, conn, fn_bytes: bytes) -> None:
     try:
         try:
             env = cloudpickle.loads(fn_bytes)()
-            conn.send(("ready", env.observation_space, env.action_space))
+            conn.send(("ok", (env.observation_space, env.action_space)))
         except BaseException:  # noqa: BLE001 (reported to the parent)
             conn.send(("error", traceback.format_exc()))
             return
@@ -37,7 +37,9 @@ def _worker(index: int, conn, fn_bytes: bytes) -> None:
         while True:
             cmd, arg = conn.recv()
             try:
-                if cmd == "shm":
+                if cmd == "shm" and arg is None:
+                    conn.send(("ok", None))
+                elif cmd == "shm":
                     name, shape = arg
                     shm = shared_memory.SharedMemory(name=name)
                     slot = np.ndarray(shape, np.uint8, buffer=shm.buf)[index]
@@ -61,6 +63,7 @@ def _worker(index: int, conn, fn_bytes: bytes) -> None:
     except (EOFError, KeyboardInterrupt, BrokenPipeError):
         pass
     finally:
+        slot = None
         if env is not None:
             try:
                 env.close()
@@ -76,8 +79,10 @@ def _worker(index: int, conn, fn_bytes: bytes) -> None:
                 pass
 
 
-def _put_image(obs: Dict[str, np.ndarray], slot: np.ndarray) -> Dict[str, np.ndarray]:
+def _put_image(obs: Dict[str, np.ndarray], slot: Optional[np.ndarray]) -> Dict[str, np.ndarray]:
     rest = dict(obs)
+    if slot is None:            # an env without images (state observations only)
+        return rest
     img = rest.pop("image")
     if img is not slot:
         np.copyto(slot, img)
@@ -113,18 +118,22 @@ class VectorEnv:
         try:
             ready = self._recv_all(range(self.num_envs))
             self.observation_space, self.action_space = ready[0]
-            shape = tuple(self.observation_space["image"].shape)
+            has_image = "image" in getattr(self.observation_space, "spaces", {})
+            shape = tuple(self.observation_space["image"].shape) if has_image else None
             for i, (osp, asp) in enumerate(ready):
-                if tuple(osp["image"].shape) != shape or asp.shape != self.action_space.shape:
-                    raise ValueError(f"worker {i}'s env has image {osp['image'].shape} / action "
-                                     f"{asp.shape}, worker 0's has {shape} / "
-                                     f"{self.action_space.shape}; all must match")
-            full = (self.num_envs,) + shape
-            self._shm = shared_memory.SharedMemory(create=True, size=int(np.prod(full)))
-            self._images = np.ndarray(full, np.uint8, buffer=self._shm.buf)
-            self._images[...] = 0
+                ishape = tuple(osp["image"].shape) if has_image and "image" in osp.spaces else None
+                if ishape != shape or asp.shape != self.action_space.shape:
+                    raise ValueError(f"worker {i}'s env has image {ishape} / action {asp.shape}, "
+                                     f"worker 0's has {shape} / {self.action_space.shape}; all "
+                                     f"must match")
+            self._images = None
+            if has_image:
+                full = (self.num_envs,) + shape
+                self._shm = shared_memory.SharedMemory(create=True, size=int(np.prod(full)))
+                self._images = np.ndarray(full, np.uint8, buffer=self._shm.buf)
+                self._images[...] = 0
             for c in self._conns:
-                c.send(("shm", (self._shm.name, full)))
+                c.send(("shm", (self._shm.name, full) if has_image else None))
             self._recv_all(range(self.num_envs))
         except BaseException:
             self.close()
@@ -149,7 +158,9 @@ class VectorEnv:
         return results
 
     def _batch(self) -> Dict[str, np.ndarray]:
-        out = {"image": self._images.copy() if self.copy else self._images}
+        out = {}
+        if self._images is not None:
+            out["image"] = self._images.copy() if self.copy else self._images
         if self._rest[0] is not None and all(r is not None for r in self._rest):
             for k in self._rest[0]:
                 out[k] = np.stack([r[k] for r in self._rest])
@@ -180,7 +191,7 @@ class VectorEnv:
         self._conns[i].send(("reset", None if seed is None else int(seed)))
         rest, info = self._recv_all([i])[0]
         self._rest[i] = rest
-        obs = {"image": self._images[i].copy()}
+        obs = {} if self._images is None else {"image": self._images[i].copy()}
         obs.update(rest)
         return obs, info
 
@@ -191,7 +202,7 @@ class VectorEnv:
         for i, c in enumerate(self._conns):
             c.send(("step", actions[i]))
         results = self._recv_all(range(self.num_envs))
-        rewards = np.empty(self.num_envs, np.float32)
+        rewards = np.empty(self.num_envs, np.float64)
         term = np.empty(self.num_envs, bool)
         trunc = np.empty(self.num_envs, bool)
         infos = []

@@ -1,5 +1,4 @@
 """Replay: windows stay inside committed episodes, eviction, restart, state rollback, prefetch."""
-import os
 import threading
 
 import numpy as np
@@ -172,8 +171,9 @@ def test_commits_after_state_dict_are_discarded_on_load(tmp_path):
 
     resumed = Replay(tmp_path, SPEC, capacity=200, seed=0)
     info = resumed.load_state_dict(sd)
-    assert info["discarded_newer"] == resumed.num_episodes + info["discarded_newer"] - resumed.num_episodes
-    assert info["discarded_newer"] >= 1 and info["lost_overwritten"] >= 1
+    # ep100..103 wrapped to the start of the ring and overwrote ep0..3: only ep4, ep5 survive
+    assert info == {"discarded_newer": 4, "lost_overwritten": 4}
+    assert resumed.num_episodes == 2
     assert resumed.total_steps == before["total"]
     eps = np.unique(resumed.sample(1000, 30)["ep"])
     assert eps.max() < 100, "data committed after the checkpoint leaked into the resumed run"
@@ -189,6 +189,17 @@ def test_commits_after_state_dict_are_discarded_on_load(tmp_path):
     # the rollback is on disk too
     again = Replay(tmp_path, SPEC, capacity=200, seed=0)
     assert not (np.unique(again.sample(1000, 1)["ep"]) // 100 == 1).any()
+
+
+def test_load_state_dict_drops_buffered_steps(tmp_path):
+    replay = Replay(tmp_path, SPEC, capacity=200, seed=0)
+    add_episode(replay, 0, 30)
+    replay.flush()
+    sd = replay.state_dict()
+    add_episode(replay, 1, 30)             # buffered only
+    replay.load_state_dict(sd)
+    replay.flush()
+    assert len(replay) == 30 and set(np.unique(replay.sample(100, 1)["ep"])) == {0}
 
 
 def test_crash_during_commit_never_exposes_overwritten_data(tmp_path, monkeypatch):
@@ -237,6 +248,16 @@ def test_bad_steps_raise_clear_errors(tmp_path):
         replay.add(dict(step, action=np.zeros(3, np.float32)))
     with pytest.raises(TypeError, match="image"):
         replay.add(dict(step, image=np.zeros((3, 4, 4), np.float32)))   # float frames into uint8
+
+
+def test_add_copies_the_callers_arrays(tmp_path):
+    replay = Replay(tmp_path, SPEC, capacity=100)
+    frame = np.zeros((3, 4, 4), np.uint8)
+    for t in range(5):
+        frame[:] = t                         # an env that reuses its observation buffer
+        replay.add(dict(make_step(0, t, 0), image=frame, reward=t))   # python int reward is fine
+    replay.flush()
+    np.testing.assert_array_equal(replay.sample(1, 5)["image"][0, :, 0, 0, 0], np.arange(5))
 
 
 def test_two_million_step_capacity_is_sparse(tmp_path):
@@ -298,3 +319,16 @@ def test_sampling_rng_is_seeded(tmp_path):
         replay.flush()
         out.append(replay.sample(16, 10)["ep"])
     np.testing.assert_array_equal(out[0], out[1])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_prefetch_to_cuda_uses_pinned_memory(tmp_path):
+    replay = Replay(tmp_path, SPEC, capacity=200, seed=0)
+    for ep in range(3):
+        add_episode(replay, ep, 30)
+    replay.flush()
+    ds = replay.dataset(4, 10, device="cuda", prefetch=2)
+    batch = next(ds)
+    assert all(v.is_cuda for v in batch.values())
+    check_windows({k: v.cpu().numpy() for k, v in batch.items()}, 10)
+    replay.close()

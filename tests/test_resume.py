@@ -8,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 import torch
 
 ARGS = ["preset=small", "env.suite=walker_mass", "env.episode_frames=60", "train.batch_size=4",
@@ -56,18 +55,8 @@ def test_resume_after_sigkill(tmp_path):
     final = torch.load(checkpoints(run)[-1], map_location="cpu", weights_only=False)
     assert final["counters"]["frames"] >= 1500
     # the replay size after resume is the checkpoint's, not what was on disk at the kill
-    ckpt_at_resume = [c for c in (torch.load(p, map_location="cpu", weights_only=False) for p in [latest])]
     if resumed_frames == frames:
-        from dreamer_peac.replay import Replay  # noqa: F401  (the checkpoint's replay state)
-        assert replay_steps == sum_steps(state)
+        assert replay_steps == sum(e[2] for e in state["replay"]["episodes"])  # [seq, start, length]
     # metrics are not duplicated past the resume point
     steps = [json.loads(l)["step"] for l in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps == sorted(steps) and len(steps) == len(set(steps))
-
-
-def sum_steps(state):
-    rs = state["replay"]
-    for key in ("size", "num_steps", "steps", "length"):
-        if key in rs:
-            return int(rs[key])
-    pytest.fail(f"cannot read the replay size from the checkpoint's replay state {list(rs)}")

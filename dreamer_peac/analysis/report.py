@@ -17,6 +17,8 @@ Scores
 
 Outputs (under OUT)
   tables/per_task_{train,unseen}.{md,csv}   methods x (suite/task) mean over seeds + normalised average
+  tables/per_suite_{train,unseen}.{md,csv}  methods x suite mean +- std over all (task, seed) runs (the
+                                            layout of the paper's generalisation table)
   tables/per_task_long.csv, tables/run_scores.csv
   aggregates.{md,csv}                       median / IQM / mean / optimality gap + 95% stratified
                                             bootstrap CIs (rliable), per split
@@ -69,6 +71,14 @@ class RunSkipped(Exception):
     """A run folder that cannot be used; the message is the reason."""
 
 
+def _headless_matplotlib() -> None:
+    """Select the Agg backend unless the caller already imported pyplot (then leave their choice)."""
+    import sys
+    import matplotlib
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg")
+
+
 def display_name(method: str) -> str:
     return DISPLAY_NAMES.get(method, method)
 
@@ -114,7 +124,7 @@ def read_eval_jsonl(path: Path) -> Tuple[List[dict], List[Tuple[int, str]]]:
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError as exc:
-                problems.append((lineno, f"not valid JSON ({exc.msg})"))
+                problems.append((lineno, f"not valid JSON ({exc.msg}, column {exc.colno})"))
                 continue
             if not isinstance(rec, dict):
                 problems.append((lineno, "not a JSON object"))
@@ -227,10 +237,19 @@ def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
                phase=ident.get("phase", "finetune"), records=df)
 
 
+PRUNE_DIRS = {"replay", "checkpoints", "snapshots", "tensorboard", "tb", "wandb", "__pycache__"}
+
+
 def find_run_dirs(runs_dir: Path) -> List[Path]:
-    """Every folder at or below runs_dir that holds an eval.jsonl, sorted."""
-    runs_dir = Path(runs_dir)
-    return sorted({p.parent for p in runs_dir.rglob("eval.jsonl") if p.is_file()})
+    """Every folder at or below runs_dir that holds an eval.jsonl, sorted. A run's bulky subfolders
+    (replay/, checkpoints/, snapshots/, TensorBoard and wandb folders) are not searched."""
+    import os
+    found = []
+    for root, dirs, files in os.walk(Path(runs_dir)):
+        dirs[:] = sorted(d for d in dirs if d not in PRUNE_DIRS)
+        if "eval.jsonl" in files and (Path(root) / "eval.jsonl").is_file():
+            found.append(Path(root))
+    return sorted(found)
 
 
 def load_runs(runs_dir: Path, phases: Sequence[str] = ("finetune",)) -> LoadResult:
@@ -438,6 +457,25 @@ def per_task_table(scores: pd.DataFrame, split: str) -> Tuple[pd.DataFrame, pd.D
     return wide, long
 
 
+def per_suite_table(scores: pd.DataFrame, split: str) -> pd.DataFrame:
+    """Like the paper's generalisation table: per method and suite, the mean and std of the run scores
+    over all of the suite's (task, seed) runs, as "mean +- std" strings, plus the numbers in long form
+    (a wide table of strings; the numbers, long form, are in `wide.attrs["long"]`)."""
+    df = scores[scores["split"] == split]
+    if df.empty:
+        return pd.DataFrame()
+    g = df.groupby(["method", "suite"])["return"]
+    long = g.agg(mean="mean", std=lambda x: float(np.std(x, ddof=0)), n_runs="count").reset_index()
+    suites = sorted(long["suite"].unique(), key=lambda x: task_sort_key((x, "")))
+    wide = pd.DataFrame(index=sorted(long["method"].unique()), columns=suites, dtype=object)
+    for r in long.itertuples():
+        wide.loc[r.method, r.suite] = f"{r.mean:.1f} +- {r.std:.1f}"
+    wide = wide.fillna("-")
+    wide.index.name = "method"
+    wide.attrs["long"] = long
+    return wide
+
+
 def score_matrices(scores: pd.DataFrame, split: str, value: str = "normalised",
                    tasks: Optional[Sequence[Tuple[str, str]]] = None,
                    warn: Optional[List[str]] = None) -> Tuple[Dict[str, np.ndarray], List[Tuple[str, str]]]:
@@ -574,8 +612,7 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_aggregates(points, cis, path: Path, title: str, raw: bool = False) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
+    _headless_matplotlib()
     from rliable import plot_utils
     methods = sorted(points)
     labels = [display_name(m) for m in methods]
@@ -608,8 +645,7 @@ def curve_frame(runs: Iterable[Run]) -> pd.DataFrame:
 
 
 def plot_curves(curves: pd.DataFrame, suite: str, task: str, path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
+    _headless_matplotlib()
     import matplotlib.pyplot as plt
     d = curves[(curves["suite"] == suite) & (curves["task"] == task)]
     splits = [s for s in SPLITS if (d["split"] == s).any()]
@@ -700,6 +736,17 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
         title = (f"## Per-task {'best' if use_best else 'final'} return, {split} embodiments "
                  f"(mean over seeds)\n\n")
         p = tables / f"per_task_{split}.md"
+        p.write_text(title + text)
+        written.append(str(p))
+        md += [title + text]
+        suite_tab = per_suite_table(scores, split)
+        p = tables / f"per_suite_{split}.csv"
+        suite_tab.attrs["long"].to_csv(p, index=False)
+        written.append(str(p))
+        title = (f"## Per-suite {'best' if use_best else 'final'} return, {split} embodiments "
+                 f"(mean +- std over all tasks and seeds)\n\n")
+        text = markdown_table(suite_tab.rename(index=display_name))
+        p = tables / f"per_suite_{split}.md"
         p.write_text(title + text)
         written.append(str(p))
         md += [title + text]

@@ -18,6 +18,10 @@ The CLI wiring (cli.py) loads the snapshot and builds envs; everything after tha
                       title=f"{cfg.method.name} {cfg.env.suite} ({embodiments})")
     # result: {"png", "csv", "json", "knn_accuracy", "silhouette", "silhouette_features", "n_points", ...}
 
+    # or, in two steps (what dreamer_peac/analysis_eval.py does):
+    feats, labels, meta = collect_features(agent, make_env_fn, ids, episodes, max_steps, deter_only, device)
+    result = tsne_from_features(feats, labels, meta["names"], meta, out_dir, title=..., perplexity=30)
+
 Separation score: the leave-one-out 5-NN label accuracy in the 2-D embedding (chance is about the
 largest class fraction; well-separated clusters give ~1). t-SNE distorts between-cluster distances, so
 the k-NN accuracy is the primary number; the silhouette (in the embedding, and in feature space) is
@@ -41,12 +45,18 @@ ACTION_IS_PREVIOUS = True
 # Embedding and scores
 # ----------------------------------------------------------------------------------------------
 def embed(features: np.ndarray, perplexity: float = 30.0, max_iter: int = 1000, seed: int = 0,
-          pca_dims: Optional[int] = 50) -> np.ndarray:
+          pca_dims: Optional[int] = 50, threads: Optional[int] = None) -> np.ndarray:
     """(N, F) features -> (N, 2) t-SNE coordinates (scikit-learn TSNE, PCA init, auto learning rate).
 
     Features wider than pca_dims are first reduced with PCA (the usual t-SNE practice, and much faster
     for the 1224-d RSSM feature). The perplexity is clipped below N (TSNE requires perplexity < N).
+    threads caps the OpenMP / BLAS threads (threadpoolctl); on a busy machine 1 is much faster than
+    oversubscribed threads (120 points: 0.2 s with 1 thread vs 6 s oversubscribed, measured here).
     """
+    if threads is not None:
+        from threadpoolctl import threadpool_limits
+        with threadpool_limits(limits=int(threads)):
+            return embed(features, perplexity, max_iter, seed, pca_dims, None)
     from sklearn.decomposition import PCA
     from sklearn.manifold import TSNE
     x = np.asarray(features, dtype=np.float64)
@@ -63,6 +73,14 @@ def embed(features: np.ndarray, perplexity: float = 30.0, max_iter: int = 1000, 
     tsne = TSNE(n_components=2, perplexity=perplexity, max_iter=int(max_iter), init="pca",
                 learning_rate="auto", random_state=seed)
     return tsne.fit_transform(x).astype(np.float32)
+
+
+def _headless_matplotlib() -> None:
+    """Select the Agg backend unless the caller already imported pyplot (then leave their choice)."""
+    import sys
+    import matplotlib
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg")
 
 
 def knn_accuracy(coords: np.ndarray, labels: Sequence[int], k: int = 5) -> float:
@@ -119,8 +137,7 @@ def write_tsne(coords: np.ndarray, labels: Sequence[int], names, out_dir, title:
     """Write <stem>.png (one colour per embodiment) and <stem>.csv (x, y, embodiment_id, embodiment_name,
     episode, step; one row per state). names: {embodiment_id: name} or one name per point.
     meta may give per-point `episode` and `step` (else -1). Returns {"png": path, "csv": path}."""
-    import matplotlib
-    matplotlib.use("Agg")
+    _headless_matplotlib()
     import matplotlib.pyplot as plt
     import pandas as pd
 
@@ -160,10 +177,10 @@ def write_tsne(coords: np.ndarray, labels: Sequence[int], names, out_dir, title:
     return {"png": str(png), "csv": str(csv)}
 
 
-def tsne_from_features(features: np.ndarray, labels: Sequence[int], names, out_dir, title: str = "t-SNE",
-                       meta: Optional[Mapping[str, Sequence]] = None, perplexity: float = 30.0,
+def tsne_from_features(features: np.ndarray, labels: Sequence[int], names,
+                       meta: Optional[Mapping[str, Sequence]], out_dir, title: str = "t-SNE", perplexity: float = 30.0,
                        max_iter: int = 1000, seed: int = 0, k: int = 5, stem: str = "tsne",
-                       log: Callable[[str], None] = print) -> dict:
+                       log: Callable[[str], None] = print, threads: Optional[int] = None) -> dict:
     """Embed, score and write. Returns {"png", "csv", "json", "knn_accuracy", "knn_k", "chance",
     "silhouette" (2-D embedding), "silhouette_features" (input space), "n_points", "n_embodiments"}
     and writes the same numbers to <stem>.json."""
@@ -171,7 +188,7 @@ def tsne_from_features(features: np.ndarray, labels: Sequence[int], names, out_d
     labels = np.asarray(labels).astype(np.int64)
     if len(features) != len(labels):
         raise ValueError(f"{len(features)} feature rows but {len(labels)} labels")
-    coords = embed(features, perplexity=perplexity, max_iter=max_iter, seed=seed)
+    coords = embed(features, perplexity=perplexity, max_iter=max_iter, seed=seed, threads=threads)
     paths = write_tsne(coords, labels, names, out_dir, title=title, meta=meta, stem=stem)
     _, counts = np.unique(labels, return_counts=True)
     scores = {
@@ -201,6 +218,18 @@ def _to_numpy(x):
     return np.asarray(x)
 
 
+def _obs_keys(obs: Mapping) -> List[str]:
+    """The observation keys handed to the agent: image and/or state (embodiment_id is added apart)."""
+    keys = [k for k in ("image", "state") if k in obs]
+    if not keys:
+        raise KeyError(f"env observation has neither 'image' nor 'state' (keys: {sorted(obs)})")
+    return keys
+
+
+def _obs_array(key: str, value) -> np.ndarray:
+    return np.asarray(value, dtype=np.uint8 if key == "image" else np.float32)
+
+
 def collect_features(agent, make_env_fn: Callable[[int, int], object], embodiment_ids: Sequence[int],
                      episodes: int, max_steps: Optional[int] = None, deter_only: bool = False,
                      device="cpu", seed: int = 0) -> Tuple[np.ndarray, np.ndarray, dict]:
@@ -209,8 +238,9 @@ def collect_features(agent, make_env_fn: Callable[[int, int], object], embodimen
 
     For each episode: act with agent.policy(obs, state, mode="eval") until the env ends the episode (or
     max_steps agent steps), then run agent.observe on the whole episode as one batch (1, T, ...) with
-    image uint8 (1,T,3,H,W), action float32 (1,T,A) (ACTION_IS_PREVIOUS: the action that led to obs t,
-    zeros at t=0), is_first bool (1,T), embodiment_id int64 (1,T); take feat (or deter if deter_only).
+    image uint8 (1,T,3,H,W) (and/or state float32 (1,T,D) where the env gives one), action float32
+    (1,T,A) (ACTION_IS_PREVIOUS: the action that led to obs t, zeros at t=0, as in docs/contracts.md),
+    is_first bool (1,T), embodiment_id int64 (1,T); take feat (or deter if deter_only).
 
     Returns features (N, F) float32, labels (N,) int64 embodiment ids, and meta with per-point
     `embodiment_id`, `episode`, `step`, `embodiment_name` arrays plus `names` {id: name}.
@@ -226,36 +256,36 @@ def collect_features(agent, make_env_fn: Callable[[int, int], object], embodimen
             for ep in range(int(episodes)):
                 obs, info = env.reset(seed=seed + 1000 * eid + ep)
                 names[eid] = str((info or {}).get("embodiment_name", names.get(eid, eid)))
-                images, actions, state = [], [], None
+                steps_obs: Dict[str, list] = {k: [] for k in _obs_keys(obs)}
+                actions, state = [], None
                 prev_action = None
                 done, t = False, 0
                 while not done:
-                    image = np.asarray(obs["image"], dtype=np.uint8)
-                    policy_obs = {
-                        "image": torch.as_tensor(image[None]).to(device),
-                        "is_first": torch.tensor([t == 0], dtype=torch.bool, device=device),
-                        "embodiment_id": torch.tensor([eid], dtype=torch.int64, device=device),
-                    }
+                    arrays = {k: _obs_array(k, obs[k]) for k in steps_obs}
+                    policy_obs = {k: torch.as_tensor(v[None]).to(device) for k, v in arrays.items()}
+                    policy_obs["is_first"] = torch.tensor([t == 0], dtype=torch.bool, device=device)
+                    policy_obs["embodiment_id"] = torch.tensor([eid], dtype=torch.int64, device=device)
                     with torch.no_grad():
                         out, state = agent.policy(policy_obs, state, mode="eval")
                     action = _to_numpy(out["action"])[0].astype(np.float32)
                     if prev_action is None:
                         prev_action = np.zeros_like(action)
-                    images.append(image)
+                    for k, v in arrays.items():
+                        steps_obs[k].append(v)
                     actions.append(prev_action if ACTION_IS_PREVIOUS else action)
                     prev_action = action
                     obs, _, terminated, truncated, _ = env.step(action)
                     t += 1
                     done = bool(terminated or truncated) or (max_steps is not None and t >= max_steps)
-                T = len(images)
+                T = len(actions)
                 is_first = np.zeros((1, T), dtype=bool)
                 is_first[0, 0] = True
-                batch = {
-                    "image": torch.as_tensor(np.stack(images)[None]).to(device),
+                batch = {k: torch.as_tensor(np.stack(v)[None]).to(device) for k, v in steps_obs.items()}
+                batch.update({
                     "action": torch.as_tensor(np.stack(actions)[None]).to(device),
                     "is_first": torch.as_tensor(is_first).to(device),
                     "embodiment_id": torch.full((1, T), eid, dtype=torch.int64, device=device),
-                }
+                })
                 with torch.no_grad():
                     post = agent.observe(batch)
                 f = _to_numpy(post["deter" if deter_only else "feat"])[0].reshape(T, -1).astype(np.float32)
@@ -279,11 +309,11 @@ def collect_features(agent, make_env_fn: Callable[[int, int], object], embodimen
 def run_tsne(agent, make_env_fn, embodiment_ids: Sequence[int], out_dir, episodes: int = 2,
              max_steps: Optional[int] = None, deter_only: bool = False, device="cpu", perplexity: float = 30.0,
              max_iter: int = 1000, seed: int = 0, title: Optional[str] = None, k: int = 5,
-             log: Callable[[str], None] = print) -> dict:
+             log: Callable[[str], None] = print, threads: Optional[int] = None) -> dict:
     """collect_features + tsne_from_features; what `dreamer-peac tsne` calls after building agent and envs."""
     feats, labels, meta = collect_features(agent, make_env_fn, embodiment_ids, episodes, max_steps=max_steps,
                                            deter_only=deter_only, device=device, seed=seed)
     what = "deter" if deter_only else "feat"
     title = title or f"t-SNE of RSSM {what}, {len(set(labels.tolist()))} embodiments"
-    return tsne_from_features(feats, labels, meta["names"], out_dir, title=title, meta=meta,
-                              perplexity=perplexity, max_iter=max_iter, seed=seed, k=k, log=log)
+    return tsne_from_features(feats, labels, meta["names"], meta, out_dir, title=title,
+                              perplexity=perplexity, max_iter=max_iter, seed=seed, k=k, log=log, threads=threads)

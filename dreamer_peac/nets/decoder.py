@@ -23,10 +23,16 @@ class ConvDecoder(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, feat: torch.Tensor, channels_last: bool = False) -> torch.Tensor:
-        x = self.embed(feat)[:, :, None, None]
+        x = self.embed(feat)                                              # (N, 32d)
+        # The first transposed conv sees a 1x1 input, so it IS a dense layer:
+        #   out[n, c, i, j] = sum_k x[n, k] W[k, c, i, j] + b[c].
+        # One matmul computes it exactly (oneDNN's transposed conv on a 1x1 input is ~20x slower on CPU).
+        first = self.net[0]
+        cout, k = first.out_channels, first.kernel_size[0]
+        x = (x @ first.weight.to(x.dtype).flatten(1)).view(-1, cout, k, k) + first.bias.to(x.dtype)[:, None, None]
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return self.net(x)
+        return self.net[1:](x)
 
 
 class MLPDecoder(nn.Module):

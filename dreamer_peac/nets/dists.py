@@ -19,9 +19,12 @@ def unit_normal_nll(mean: Tensor, target: Tensor, event_dims: int) -> Tensor:
 def onehot_st_sample(logits: Tensor) -> Tensor:
     """One-hot sample of a categorical per row of the last dim, with straight-through gradients:
     sample + probs - sg(probs) (DreamerV2 OneHotDist). logits (..., C) -> (..., C)."""
+    logits = logits.float()
     probs = logits.softmax(-1)
-    index = torch.multinomial(probs.reshape(-1, probs.shape[-1]).float(), 1)
-    sample = F.one_hot(index.squeeze(-1), probs.shape[-1]).reshape(probs.shape).to(probs.dtype)
+    # Gumbel-max: argmax(logits + Gumbel noise) is an exact categorical sample (much faster than multinomial)
+    u = torch.rand_like(logits).clamp_(1e-20, 1.0)
+    index = (logits.detach() - torch.log(-torch.log(u))).argmax(-1)
+    sample = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
     return sample + probs - probs.detach()
 
 

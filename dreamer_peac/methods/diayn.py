@@ -1,0 +1,221 @@
+"""DIAYN (Eysenbach et al. 2018, "Diversity is All You Need") on Dreamer features, and the skill machinery
+shared by PEAC-DIAYN and DIAYN-Context (methods/peac_diayn.py).
+
+Pre-training (phase=pretrain)
+    skills: K = method.num_skills one-hot vectors z, uniform prior p(z) = 1/K.
+    acting: a skill is drawn uniformly at every episode start (`is_first`) and every method.skill_every
+        agent steps after it (the policy state holds the skill and a step counter); it is stored in replay
+        under "skill" (K,) float32 and is an extra actor/critic input: actor(cat(feat, [c,] z)).
+    imagination: every start state gets a fresh uniform skill, fixed along its trajectory.
+    discriminator q(z | feat): `SkillNet`, trunk F -> U -> U (ReLU, U = method.skill_units) and a skill head
+        U -> K; its own Adam (lr method.skill_lr) on DETACHED replay posterior features.
+    reward: R_DIAYN(feat_t) = diayn_scale * (log q(z | feat_t) - log p(z)) = log_softmax(q(feat_t))[z] + log K,
+        normalised by a running mean |r| (method.reward_norm, momentum method.reward_norm_momentum).
+
+    Discriminator training data (a choice; the official code and mastering-urlb do the same): REPLAY
+    posterior features with the STORED skill, not imagined ones. The pairing is the URLB one: a feature is
+    labelled with the skill that chose the action leading to it. Under this repository's step convention
+    (skill[t] is the skill active at obs_t, action[t] led to obs_t) that is
+        (feat[:, t], skill[:, t-1]) for t >= 1 where not is_first[:, t],
+    which is the same pairing the imagined reward uses (feat[t], t >= 1, came from actions chosen under z).
+
+    Plain DIAYN uses the same trunk width as PEAC-DIAYN (method.skill_units) so the two differ only in the
+    embodiment head, the context input and R_CE. (mastering-urlb / CEURL's plain DIAYN uses hidden = F;
+    we keep the widths equal for a fair comparison.)
+
+Fine-tuning (phase=finetune, also phase=train)
+    copied from the snapshot: wm.encoder, wm.rssm, wm.decoder, method.skill_net (then FROZEN: no gradient,
+    no optimiser) and behavior.actor (the skill actor). A fresh meta-controller pi(z | feat [, c]) picks a
+    skill at every step (methods/meta.py `MetaSkillBehavior`, hooked in through `make_behavior`); the
+    reward is the world model's extrinsic reward head (base class), reward normalisation is off.
+    Plain DIAYN has no embodiment head, so its meta-controller sees the feature only (embodiment-agnostic,
+    as Choreographer's); PEAC-DIAYN / DIAYN-Context feed it the context c as well. Everything else
+    (networks, losses, learning rates, entropy) is identical. The official CEURL plain DIAYN instead picks
+    ONE fixed skill by regression (`regress_meta`); we fine-tune every skill method the same way.
+    Skill-actor entropy in fine-tuning: model.actor_ent (1e-4), NOT the pre-training method.actor_ent
+    (PEAC-DIAYN's 0.1), as the official `finetune_mode` resets it (the official executor loss then drops
+    the entropy term altogether; we keep DreamerV2's 1e-4 like every other fine-tuned actor here).
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..nets import StreamNorm
+from .base import Method
+
+Tensor = torch.Tensor
+
+
+# ---- pure functions --------------------------------------------------------------------------------
+def random_skills(n: int, num_skills: int, device) -> Tensor:
+    """(n, K) uniform one-hot skills (float32)."""
+    idx = torch.randint(num_skills, (n,), device=device)
+    return F.one_hot(idx, num_skills).float()
+
+
+def diayn_reward(logits: Tensor, skill: Tensor) -> Tensor:
+    """R_DIAYN = log q(z | feat) - log p(z) = log_softmax(logits)[z] - log(1/K).
+    logits (..., K); skill one-hot broadcastable to (..., K) -> (...)."""
+    k = logits.shape[-1]
+    logq = logits.float().log_softmax(-1)
+    idx = skill.argmax(-1).expand(logq.shape[:-1])
+    return logq.gather(-1, idx[..., None]).squeeze(-1) + math.log(k)
+
+
+def resample_skills(skill: Tensor, count: Tensor, is_first: Tensor, every: int):
+    """Skill schedule of the policy state, without host syncs.
+    skill (B,K) current skills, count (B,) int64 steps since the last draw, is_first (B,) bool.
+    A new uniform skill is drawn where `is_first` or `count >= every`; -> (skill, count + 1 / 1)."""
+    redraw = is_first.bool() | (count >= every)
+    new = random_skills(skill.shape[0], skill.shape[-1], skill.device).to(skill.dtype)
+    skill = torch.where(redraw[:, None], new, skill)
+    count = torch.where(redraw, torch.zeros_like(count), count) + 1
+    return skill, count
+
+
+class SkillNet(nn.Module):
+    """Shared trunk F -> U -> U (ReLU) with a skill head U -> K and (if num_embodiments) an embodiment head
+    U -> N (PEAC-DIAYN's q(z, e | feat), official code facts). forward(feat) -> (skill logits, emb logits|None)."""
+
+    def __init__(self, feat_dim: int, units: int, num_skills: int, num_embodiments: int = 0):
+        super().__init__()
+        self.trunk = nn.Sequential(nn.Linear(feat_dim, units), nn.ReLU(), nn.Linear(units, units), nn.ReLU())
+        self.skill_head = nn.Linear(units, num_skills)
+        self.emb_head = nn.Linear(units, num_embodiments) if num_embodiments else None
+
+    def forward(self, feat: Tensor):
+        h = self.trunk(feat)
+        emb = self.emb_head(h).float() if self.emb_head is not None else None
+        return self.skill_head(h).float(), emb
+
+
+# ---- the method ------------------------------------------------------------------------------------
+class DIAYN(Method):
+    name = "diayn"
+    uses_context = False     # PEAC-DIAYN / DIAYN-Context: embodiment head + context input
+    use_r_ce = False         # PEAC-DIAYN only: R_CE in the reward
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        mc = cfg.method
+        self.num_skills = mc.num_skills
+        self.skill_every = mc.skill_every
+        self.finetuning = self.phase != "pretrain"
+        self.skill_net = SkillNet(feat_dim, mc.skill_units, mc.num_skills,
+                                  num_embodiments if self.uses_context else 0)
+        self.reward_norm = StreamNorm(mc.reward_norm_momentum, enabled=mc.reward_norm)
+
+    # ---- context hooks (PEAC-DIAYN overrides) --------------------------------------------------
+    def context_dims(self) -> Dict[str, int]:
+        return {}
+
+    def context_inputs(self, feat: Tensor) -> Dict[str, Tensor]:
+        """{name: (..., dim)} context extras of a feature (detached); {} for plain DIAYN."""
+        return {}
+
+    # ---- 1. losses ------------------------------------------------------------------------------
+    def aux_groups(self):
+        groups = super().aux_groups()
+        if not self.finetuning:     # frozen in fine-tuning: no optimiser
+            groups["skill"] = (["skill_net"], self.cfg.method.skill_lr)
+        return groups
+
+    def aux_losses(self, post, batch):
+        losses, metrics = super().aux_losses(post, batch)
+        if self.finetuning:
+            return losses, metrics
+        feat = post["feat"].detach()                                         # (B,T,F)
+        skill_logits, emb_logits = self.skill_net(feat)
+        # label feat[t] with the skill that chose the action leading to it: skill[t-1] (see module doc)
+        labels = batch["skill"][:, :-1].argmax(-1).long()                    # (B,T-1)
+        valid = (~batch["is_first"][:, 1:].bool()).float()                   # (B,T-1)
+        ce = F.cross_entropy(skill_logits[:, 1:].flatten(0, 1), labels.flatten(), reduction="none")
+        denom = valid.sum().clamp(min=1)
+        skill_ce = (ce * valid.flatten()).sum() / denom
+        correct = (skill_logits[:, 1:].argmax(-1) == labels).float()
+        metrics["skill_ce"] = skill_ce.detach()
+        metrics["skill_acc"] = ((correct * valid).sum() / denom).detach()
+        loss = skill_ce
+        emb_loss, emb_metrics = self.embodiment_loss(emb_logits, batch)
+        if emb_loss is not None:
+            loss = loss + emb_loss
+        metrics.update(emb_metrics)
+        losses["skill"] = loss
+        return losses, metrics
+
+    def embodiment_loss(self, emb_logits: Optional[Tensor], batch):
+        return None, {}
+
+    # ---- 2. reward ------------------------------------------------------------------------------
+    def intrinsic_reward(self, traj, wm):
+        skill_logits, emb_logits = self.skill_net(traj["feat"])             # (H+1,N,K)
+        rd = diayn_reward(skill_logits, traj["extras"]["skill"][None])      # (H+1,N)
+        reward = self.cfg.method.diayn_scale * rd
+        metrics = {"r_diayn": rd.detach().mean()}
+        extra, extra_metrics = self.extra_reward(emb_logits, traj)
+        if extra is not None:
+            reward = reward + extra
+        metrics.update(extra_metrics)
+        return self.reward_norm(reward), metrics
+
+    def extra_reward(self, emb_logits: Optional[Tensor], traj):
+        return None, {}
+
+    # ---- 3. extra inputs ------------------------------------------------------------------------
+    def extra_inputs(self) -> Dict[str, int]:
+        return {**super().extra_inputs(), **self.context_dims(), "skill": self.num_skills}
+
+    def start_inputs(self, start):
+        extras = {**super().start_inputs(start), **self.context_inputs(start["feat"])}
+        if not self.finetuning:     # fine-tuning: the meta-controller picks the skill at every step
+            extras["skill"] = random_skills(start["feat"].shape[0], self.num_skills, start["feat"].device)
+        return extras
+
+    def init_policy_state(self, batch_size, device):
+        # count starts at skill_every so the very first step always draws a skill
+        return dict(skill=torch.zeros(batch_size, self.num_skills, device=device),
+                    count=torch.full((batch_size,), self.skill_every, dtype=torch.long, device=device))
+
+    def policy_inputs(self, feat, obs, state, mode):
+        extras, out, state = super().policy_inputs(feat, obs, state, mode)
+        extras = {**extras, **self.context_inputs(feat)}                     # recomputed every step
+        if self.finetuning:
+            return extras, out, state
+        if state is None:
+            state = self.init_policy_state(feat.shape[0], feat.device)
+        skill, count = resample_skills(state["skill"], state["count"], obs["is_first"].to(feat.device),
+                                       self.skill_every)
+        state = {**state, "skill": skill, "count": count}
+        return {**extras, "skill": skill}, {**out, "skill": skill}, state
+
+    @property
+    def replay_spec(self):
+        return {**super().replay_spec, "skill": ((self.num_skills,), np.dtype(np.float32))}
+
+    # ---- 4. hand-over ---------------------------------------------------------------------------
+    def transfer_modules(self) -> List[str]:
+        return super().transfer_modules() + ["method.skill_net"]
+
+    def frozen_modules(self) -> List[str]:
+        return super().frozen_modules() + (["method.skill_net"] if self.finetuning else [])
+
+    # ---- 5. knobs -------------------------------------------------------------------------------
+    @property
+    def actor_entropy(self) -> float:
+        if self.finetuning:         # official finetune_mode resets the actor entropy to 1e-4
+            return self.cfg.model.actor_ent
+        return super().actor_entropy
+
+    # ---- 6. behaviour ---------------------------------------------------------------------------
+    def make_behavior(self, default_factory):
+        if not self.finetuning:
+            return default_factory()
+        from .meta import MetaSkillBehavior
+        return MetaSkillBehavior(self.cfg, self.feat_dim, self.num_skills, self.context_dims(),
+                                 default_factory, self.actor_entropy)

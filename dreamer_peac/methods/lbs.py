@@ -1,0 +1,54 @@
+"""LBS (Mazzaglia et al. 2022), latent Bayesian surprise, on the RSSM's own prior and posterior.
+
+    target_t = KL(post_t || prior_t) summed over the S latents (detached), from the world-model pass
+    head: MLP(F [+ N context] -> 4 x 400 -> 1), unit-variance Normal NLL, own Adam (lr model.wm_lr),
+          inputs detached (it never shapes the world model)
+    intrinsic reward(feat_t) = head(feat_t [, c]), normalised by a running mean |r| (method.reward_norm)
+"""
+from __future__ import annotations
+
+import torch
+
+from ..nets import ScalarHead, StreamNorm, unit_normal_nll
+from .base import Method
+
+
+class LBS(Method):
+    name = "lbs"
+    head_takes_context = False
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        ctx = num_embodiments if self.head_takes_context else 0
+        self.lbs = ScalarHead(feat_dim + ctx, cfg.model.head_layers, cfg.model.head_units)
+        self.reward_norm = StreamNorm(cfg.method.reward_norm_momentum, enabled=cfg.method.reward_norm)
+
+    def _lbs_input(self, feat: torch.Tensor, context=None) -> torch.Tensor:
+        feat = feat.detach()
+        if not self.head_takes_context:
+            return feat
+        context = self.context(feat) if context is None else context
+        return torch.cat([feat, context.to(feat.dtype).expand(*feat.shape[:-1], context.shape[-1])], -1)
+
+    def aux_groups(self):
+        return {**super().aux_groups(), "lbs": (["lbs"], self.cfg.model.wm_lr)}
+
+    def aux_losses(self, post, batch):
+        losses, metrics = super().aux_losses(post, batch)
+        target = post["kl"].detach().float()                               # (B,T)
+        pred = self.lbs(self._lbs_input(post["feat"])).float()             # (B,T)
+        losses["lbs"] = self.cfg.method.lbs_scale * unit_normal_nll(pred, target, 0).mean()
+        metrics["lbs_target"] = target.mean()
+        return losses, metrics
+
+    def lbs_reward(self, traj) -> torch.Tensor:
+        """(H+1, N) predicted surprise of each imagined state (context fixed at the start)."""
+        context = traj["extras"].get("context")
+        return self.lbs(self._lbs_input(traj["feat"], context)).float()
+
+    def intrinsic_reward(self, traj, wm):
+        r = self.lbs_reward(traj)
+        return self.reward_norm(r), {"r_lbs": r.detach().mean()}
+
+    def transfer_modules(self):
+        return super().transfer_modules()

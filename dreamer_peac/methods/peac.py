@@ -1,0 +1,96 @@
+"""PEAC: the embodiment discriminator q(e | h, s), the context c and the cross-embodiment reward R_CE.
+
+    q(e | feat) = softmax(disc(feat)),  disc: MLP F -> units -> units -> N (ReLU)
+    world-model loss += disc_scale * CE(disc(feat_post), e_true)   (not detached: shapes the representation)
+    R_CE(feat_t) = log p(e) - log q(e | feat_t) = log(1/N) - log_softmax(disc(feat_t))[e]
+        with e the TRUE id of the imagined trajectory's start state (uniform prior p(e) = 1/N; the
+        official code drops the constant log p(e), we keep it as the paper writes it).
+    context c = softmax(disc(feat)) (detached): an extra actor/critic input. Fixed at the start state in
+        imagination; recomputed at every step when acting.
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict
+
+import torch
+import torch.nn.functional as F
+
+from ..nets import Discriminator, StreamNorm
+from .base import Method
+
+Tensor = torch.Tensor
+
+
+def r_ce(logits: Tensor, embodiment_id: Tensor) -> Tensor:
+    """logits (..., N), embodiment_id broadcastable to (...) -> log(1/N) - log_softmax(logits)[e]."""
+    n = logits.shape[-1]
+    logp = logits.float().log_softmax(-1)
+    e = embodiment_id.expand(logp.shape[:-1]).long()
+    return -math.log(n) - logp.gather(-1, e[..., None]).squeeze(-1)
+
+
+def confusion(logits: Tensor, labels: Tensor, n: int) -> Tensor:
+    """Row-normalised confusion matrix (N, N): row = true id, column = predicted id (no host sync)."""
+    pred = logits.argmax(-1).flatten()
+    counts = torch.zeros(n * n, device=logits.device).index_add_(
+        0, labels.flatten().long() * n + pred, torch.ones_like(pred, dtype=torch.float32)).view(n, n)
+    return counts / counts.sum(1, keepdim=True).clamp(min=1)
+
+
+class ContextMixin(Method):
+    """The discriminator, its CE loss and the context input; shared by PEAC, PEAC-LBS, LBS-Context."""
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        self.disc = Discriminator(feat_dim, num_embodiments, cfg.method.disc_units)
+
+    def wm_modules(self):
+        return super().wm_modules() + ["disc"]
+
+    def wm_losses(self, post, batch):
+        losses, metrics = super().wm_losses(post, batch)
+        logits = self.disc(post["feat"]).float()                        # (B,T,N)
+        labels = batch["embodiment_id"].long()                           # (B,T)
+        ce = F.cross_entropy(logits.flatten(0, 1), labels.flatten())
+        losses["disc"] = self.cfg.method.disc_scale * ce
+        metrics["disc_ce"] = ce.detach()
+        metrics["disc_acc"] = (logits.argmax(-1) == labels).float().mean().detach()
+        metrics["disc_confusion"] = confusion(logits.detach(), labels, self.num_embodiments)
+        return losses, metrics
+
+    def context(self, feat: Tensor) -> Tensor:
+        """(..., F) -> c = softmax(q(. | feat)) (..., N), detached."""
+        return self.disc(feat.detach()).float().softmax(-1).detach()
+
+    def extra_inputs(self) -> Dict[str, int]:
+        return {**super().extra_inputs(), "context": self.num_embodiments}
+
+    def start_inputs(self, start):
+        return {**super().start_inputs(start), "context": self.context(start["feat"])}
+
+    def policy_inputs(self, feat, obs, state, mode):
+        extras, out, state = super().policy_inputs(feat, obs, state, mode)
+        return {**extras, "context": self.context(feat)}, out, state
+
+    def transfer_modules(self):
+        return super().transfer_modules() + ["method.disc"]
+
+    def cross_embodiment_reward(self, traj) -> Tensor:
+        """R_CE of each imagined state (H+1, N), e = the start state's true id."""
+        logits = self.disc(traj["feat"])                                # (H+1, N, n)
+        return r_ce(logits, traj["embodiment_id"][None])
+
+
+class PEAC(ContextMixin):
+    """PEAC alone: reward = R_CE (normalised by a running mean |r| if method.reward_norm)."""
+
+    name = "peac"
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        self.reward_norm = StreamNorm(cfg.method.reward_norm_momentum, enabled=cfg.method.reward_norm)
+
+    def intrinsic_reward(self, traj, wm):
+        rce = self.cross_embodiment_reward(traj)
+        return self.reward_norm(rce), {"r_ce": rce.detach().mean()}

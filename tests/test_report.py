@@ -1,0 +1,269 @@
+"""dreamer-peac report on synthetic run folders with known numbers."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from dreamer_peac.analysis import report as R
+
+EXPERTS = {"experts": {"walker_mass": {"stand": 1000.0, "walk": {"return": 500.0, "source": "test"}},
+                       "quadruped_mass": {"jump": 800.0}}}
+SEEDS = (0, 1, 2, 3)
+BASE = {("lbs", "stand"): 600.0, ("lbs", "walk"): 200.0, ("peac_lbs", "stand"): 800.0, ("peac_lbs", "walk"): 400.0,
+        ("peac_lbs", "jump"): 700.0}
+
+
+def final_train(method, task, seed):
+    """Train embodiments 0 and 1 return base+10s and base+10s+20 at the final frame: mean base+10s+10."""
+    return BASE[(method, task)] + 10.0 * seed + 10.0
+
+
+def final_unseen(method, task, seed):
+    return BASE[(method, task)] / 2 + seed
+
+
+def write_run(root, name, records, config=None, raw_lines=()):
+    d = Path(root) / name
+    d.mkdir(parents=True)
+    if config is not None:
+        (d / "config.yaml").write_text(yaml.safe_dump(config))
+    with open(d / "eval.jsonl", "w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+        for line in raw_lines:
+            f.write(line + "\n")
+    return d
+
+
+def rec(frame, eid, split, ret, **ident):
+    return dict(frame=frame, embodiment_id=eid, embodiment_name=f"mass{eid}", split=split, return_mean=ret,
+                return_std=0.0, episodes=5, returns=[ret] * 5, **ident)
+
+
+def synthetic_records(method, suite, task, seed, early_boost=0.0):
+    ident = dict(method=method, suite=suite, task=task, seed=seed, phase="finetune")
+    out = []
+    base = BASE[(method, task)]
+    # frame 10000: half the final returns (plus early_boost, to exercise --best)
+    out += [rec(10000, 0, "train", base / 2 + early_boost, **ident), rec(10000, 1, "train", base / 2 + early_boost, **ident),
+            rec(10000, 2, "unseen", base / 4, **ident)]
+    out += [rec(20000, 0, "train", base + 10.0 * seed, **ident), rec(20000, 1, "train", base + 10.0 * seed + 20.0, **ident),
+            rec(20000, 2, "unseen", final_unseen(method, task, seed), **ident)]
+    return out
+
+
+@pytest.fixture()
+def experts_file(tmp_path):
+    p = tmp_path / "experts.yaml"
+    p.write_text(yaml.safe_dump(EXPERTS))
+    return p
+
+
+@pytest.fixture()
+def runs(tmp_path):
+    root = tmp_path / "runs"
+    for method in ("lbs", "peac_lbs"):
+        for task in ("stand", "walk"):
+            for seed in SEEDS:
+                boost = 1000.0 if (method, task, seed) == ("lbs", "stand", 0) else 0.0
+                write_run(root, f"ft-{method}-{task}-s{seed}", synthetic_records(method, "walker_mass", task, seed, boost))
+    return root
+
+
+def hand_iqm(values):
+    v = sorted(values)
+    cut = len(v) // 4
+    mid = v[cut:len(v) - cut]
+    return sum(mid) / len(mid)
+
+
+def test_tables_and_aggregates_equal_hand_computed(runs, experts_file, tmp_path):
+    out = tmp_path / "out"
+    logs = []
+    summary = R.run_report(runs, out, experts_file, reps=200, log=logs.append)
+    assert summary["runs_used"] == 16 and summary["skipped"] == [] and summary["skipped_lines"] == []
+    expert = {"stand": 1000.0, "walk": 500.0}
+
+    # per-task table: mean over seeds of the final return; normalised average over the two tasks
+    wide = pd.read_csv(out / "tables" / "per_task_train.csv", index_col="method")
+    for method in ("lbs", "peac_lbs"):
+        for task in ("stand", "walk"):
+            want = np.mean([final_train(method, task, s) for s in SEEDS])
+            assert wide.loc[method, f"walker_mass/{task}"] == pytest.approx(want)
+        want_avg = np.mean([np.mean([final_train(method, t, s) / expert[t] for s in SEEDS]) for t in expert])
+        assert wide.loc[method, "Normalised average"] == pytest.approx(want_avg)
+    unseen = pd.read_csv(out / "tables" / "per_task_unseen.csv", index_col="method")
+    assert unseen.loc["peac_lbs", "walker_mass/walk"] == pytest.approx(np.mean([final_unseen("peac_lbs", "walk", s) for s in SEEDS]))
+    suite = pd.read_csv(out / "tables" / "per_suite_unseen.csv").set_index("method")
+    vals = [final_unseen("lbs", t, s) for t in expert for s in SEEDS]
+    assert suite.loc["lbs", "mean"] == pytest.approx(np.mean(vals)) and suite.loc["lbs", "n_runs"] == 8
+    assert suite.loc["lbs", "std"] == pytest.approx(np.std(vals))
+    md = (out / "tables" / "per_task_train.md").read_text()
+    assert "PEAC-LBS" in md and "walker_mass/stand" in md
+
+    # aggregates: rliable numbers equal the hand-computed ones; the CIs contain the point estimates
+    agg = pd.read_csv(out / "aggregates.csv")
+    assert set(agg["split"]) == {"train", "unseen"} and set(agg["group"]) == {"normalised"}
+    for method in ("lbs", "peac_lbs"):
+        for split, fn in (("train", final_train), ("unseen", final_unseen)):
+            vals = {t: [fn(method, t, s) / expert[t] for s in SEEDS] for t in expert}
+            flat = [v for t in expert for v in vals[t]]
+            task_means = [np.mean(vals[t]) for t in expert]
+            want = {"IQM": hand_iqm(flat), "Mean": np.mean(task_means), "Median": np.median(task_means),
+                    "Optimality Gap": np.mean([1 - min(v, 1.0) for v in flat])}
+            d = agg[(agg["method"] == method) & (agg["split"] == split)].set_index("metric")
+            for metric, w in want.items():
+                assert d.loc[metric, "value"] == pytest.approx(w), (method, split, metric)
+                assert d.loc[metric, "ci_low"] - 1e-9 <= d.loc[metric, "value"] <= d.loc[metric, "ci_high"] + 1e-9
+            assert d.loc["IQM", "n_runs"] == len(SEEDS) and d.loc["IQM", "n_tasks"] == 2
+
+    # figures and the index are written
+    for p in ("figures/aggregate_train.png", "figures/aggregate_unseen.png", "curves/walker_mass__stand.png",
+              "curves/walker_mass__walk.png", "curves/curves.csv", "report.md", "report.json", "aggregates.md"):
+        assert (out / p).is_file() and (out / p).stat().st_size > 0, p
+    curves = pd.read_csv(out / "curves" / "curves.csv")
+    c = curves[(curves.method == "peac_lbs") & (curves.task == "walk") & (curves.split == "train")]
+    assert list(c["frame"]) == [10000, 20000] and list(c["n_seeds"]) == [4, 4]
+    assert c["mean"].iloc[1] == pytest.approx(np.mean([final_train("peac_lbs", "walk", s) for s in SEEDS]))
+
+
+def test_best_frame_option(runs, experts_file, tmp_path):
+    scores_final = R.score_frame(R.load_runs(runs).runs, use_best=False)
+    scores_best = R.score_frame(R.load_runs(runs).runs, use_best=True)
+    pick = lambda df: df[(df.method == "lbs") & (df.task == "stand") & (df.seed == 0) & (df.split == "train")].iloc[0]
+    assert pick(scores_final)["frame"] == 20000 and pick(scores_final)["return"] == pytest.approx(final_train("lbs", "stand", 0))
+    assert pick(scores_best)["frame"] == 10000 and pick(scores_best)["return"] == pytest.approx(300.0 + 1000.0)
+    # other runs are unchanged by --best (their final frame is their best)
+    other = lambda df: df[(df.method == "peac_lbs") & (df.split == "train")]["return"].to_numpy()
+    np.testing.assert_allclose(other(scores_final), other(scores_best))
+
+
+def test_bad_input_is_reported_and_skipped(tmp_path, experts_file):
+    root = tmp_path / "runs"
+    ident = dict(method="peac_lbs", suite="walker_mass", task="stand", seed=0, phase="finetune")
+    # a good run with a malformed line and a truncated last line
+    good = synthetic_records("peac_lbs", "walker_mass", "stand", 0)
+    write_run(root, "good", good[:3], raw_lines=["this is not json"] + [json.dumps(r) for r in good[3:]] +
+              ['{"frame": 30000, "embodiment_id": 0, "spl'])
+    # identity only in config.yaml (records lack method / suite / task / seed)
+    bare = [{k: v for k, v in r.items() if k not in ("method", "suite", "task", "seed", "phase")}
+            for r in synthetic_records("lbs", "walker_mass", "stand", 0)]
+    write_run(root, "from_config", bare, config={"phase": "finetune", "seed": 0, "method": {"name": "lbs"},
+                                                  "env": {"suite": "walker_mass", "task": "stand"}})
+    # one eval.jsonl mixing two suites under one method
+    mixed = synthetic_records("peac_lbs", "walker_mass", "walk", 1)
+    mixed[-1] = dict(mixed[-1], suite="quadruped_mass")
+    write_run(root, "mixed", mixed)
+    # a run whose task has no expert: reported raw, never dropped
+    write_run(root, "noexpert", [rec(10000, 0, "train", 123.0, method="peac_lbs", suite="robosuite_door",
+                                     task="open", seed=0, phase="finetune")])
+    # a task only one method has: left out of the aggregate, kept in the table
+    write_run(root, "extra", synthetic_records("peac_lbs", "quadruped_mass", "jump", 0))
+    # an eval cut short: the final frame lacks embodiment 1, so the score is taken at frame 10000
+    cut = synthetic_records("lbs", "walker_mass", "walk", 0)
+    write_run(root, "cut", [r for r in cut if not (r["frame"] == 20000 and r["embodiment_id"] == 1)])
+    # a pretraining run and a duplicate run
+    write_run(root, "pretrain", [dict(r, phase="pretrain") for r in synthetic_records("lbs", "walker_mass", "stand", 5)])
+    write_run(root, "zz_duplicate", synthetic_records("peac_lbs", "walker_mass", "stand", 0))
+    # an empty eval.jsonl
+    (root / "empty_run").mkdir()
+    (root / "empty_run" / "eval.jsonl").write_text("")
+
+    logs = []
+    summary = R.run_report(root, tmp_path / "out", experts_file, reps=200, log=logs.append)
+    reasons = {Path(s["path"]).name: s["reason"] for s in summary["skipped"]}
+    assert "mixes suites" in reasons["mixed"]
+    assert "phase=pretrain" in reasons["pretrain"]
+    assert "duplicate" in reasons["zz_duplicate"]
+    assert "no usable records" in reasons["empty_run"]
+    bad_lines = [(Path(s["path"]).parent.name, s["line"]) for s in summary["skipped_lines"]]
+    assert ("good", 4) in bad_lines and ("good", 8) in bad_lines
+    assert summary["runs_used"] == 5
+    text = "\n".join(logs)
+    assert "no expert return for robosuite_door/open" in text
+    assert "skipped run" in text and "mixes suites" in text
+    assert "incomplete" in text
+    assert "left out of the aggregate" in text
+
+    out = tmp_path / "out"
+    wide = pd.read_csv(out / "tables" / "per_task_train.csv", index_col="method")
+    assert wide.loc["peac_lbs", "robosuite_door/open"] == pytest.approx(123.0)       # raw, not dropped
+    assert wide.loc["peac_lbs", "walker_mass/stand"] == pytest.approx(final_train("peac_lbs", "stand", 0))
+    assert wide.loc["lbs", "walker_mass/stand"] == pytest.approx(final_train("lbs", "stand", 0))  # from config.yaml
+    assert wide.loc["lbs", "walker_mass/walk"] == pytest.approx(BASE[("lbs", "walk")] / 2)        # cut-short run
+    agg = pd.read_csv(out / "aggregates.csv")
+    norm = agg[(agg.group == "normalised") & (agg.split == "train")]
+    assert set(norm["n_tasks"]) == {1}   # only walker_mass/stand is shared by both methods
+    assert "quadruped_mass/jump" in text and "walker_mass/walk" in text  # named as left out
+    assert (agg.group == "raw:robosuite_door").any()
+
+
+def test_empty_folder(tmp_path):
+    (tmp_path / "runs").mkdir()
+    logs = []
+    summary = R.run_report(tmp_path / "runs", tmp_path / "out", reps=50, log=logs.append)
+    assert summary["runs_used"] == 0 and summary["runs_found"] == 0
+    assert any("no eval.jsonl" in line for line in logs)
+    assert (tmp_path / "out" / "report.json").is_file()
+    assert R.report_main([str(tmp_path / "runs"), "--out", str(tmp_path / "out2"), "--reps", "50"]) == 1
+    assert R.report_main([str(tmp_path / "missing")]) == 2
+
+
+def test_cli_and_unequal_seeds(runs, experts_file, tmp_path):
+    # remove one seed of one task: the aggregate keeps 3 seeds per task for that method, with a warning
+    for p in (runs / "ft-lbs-walk-s3").iterdir():
+        p.unlink()
+    (runs / "ft-lbs-walk-s3").rmdir()
+    out = tmp_path / "out"
+    assert R.report_main([str(runs), "--out", str(out), "--experts", str(experts_file), "--reps", "100", "--best"]) == 0
+    summary = json.loads((out / "report.json").read_text())
+    assert summary["use_best"] is True and summary["runs_used"] == 15
+    assert any("unequal seed counts" in w for w in summary["warnings"])
+    agg = pd.read_csv(out / "aggregates.csv")
+    assert set(agg[agg.method == "lbs"]["n_runs"]) == {3} and set(agg[agg.method == "peac_lbs"]["n_runs"]) == {4}
+
+
+def test_default_experts_file():
+    ex = R.load_experts()
+    for suite in ("walker_mass", "quadruped_mass", "quadruped_damping"):
+        for task in (("stand", "walk", "run", "flip") if suite.startswith("walker") else ("stand", "walk", "run", "jump")):
+            e = ex.get(suite, task)
+            assert e is not None and e.value is not None and e.value > 0 and e.source, (suite, task)
+    assert ex.value("robosuite_door", "anything") is None
+    assert ex.get("robosuite_door", "anything").status == "placeholder"
+    assert ex.get("walker_mass", "no_such_task") is None
+
+
+def test_bad_experts_file(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text("experts: {walker_mass: {stand: -3}}")
+    with pytest.raises(R.ReportError, match="positive"):
+        R.load_experts(p)
+    p.write_text("just a string")
+    with pytest.raises(R.ReportError):
+        R.load_experts(p)
+    with pytest.raises(R.ReportError, match="does not exist"):
+        R.load_experts(tmp_path / "nope.yaml")
+
+
+def test_reads_folders_written_by_the_real_writers(tmp_path, experts_file):
+    """config.yaml from dreamer_peac.config.save_config and eval.jsonl from evaluate.append_records."""
+    from dreamer_peac.config import load_config, save_config
+    from dreamer_peac.evaluate import append_records
+
+    run = tmp_path / "runs" / "ft"
+    run.mkdir(parents=True)
+    cfg = load_config(["phase=finetune", "snapshot=x.pt", "method=peac_lbs", "env.suite=walker_mass",
+                       "env.task=walk", "seed=2"])
+    save_config(cfg, run / "config.yaml")
+    records = [r for r in synthetic_records("peac_lbs", "walker_mass", "walk", 2)]
+    append_records(run, [{k: v for k, v in r.items() if k not in ("method", "task", "seed")} for r in records])
+    loaded = R.load_runs(tmp_path / "runs")
+    assert loaded.skipped == [] and len(loaded.runs) == 1
+    r = loaded.runs[0]
+    assert (r.method, r.suite, r.task, r.seed, r.phase) == ("peac_lbs", "walker_mass", "walk", 2, "finetune")
+    s = R.score_frame(loaded.runs)
+    assert s[s.split == "train"]["return"].iloc[0] == pytest.approx(final_train("peac_lbs", "walk", 2))
