@@ -33,6 +33,12 @@ DOMAINS = {  # domain -> (suite, task, camera, dm_control task name)
 }
 
 
+def base_embodiment(suite_name: str) -> int:
+    """The id of the unscaled robot (scale 1.0): the raw loop simulates exactly that one, and a frame's
+    cost depends on the scene (a light walker tumbles differently), so every variant uses it."""
+    return get_suite(suite_name).embodiment_by_scale(1.0).id
+
+
 def bench_raw_dmc(domain: str, steps: int, action_repeat: int = 2, size: int = 64,
                   reuse_camera: bool = False) -> float:
     """frames/s of dm_control's environment: repeat x env.step, then one render: ``physics.render``
@@ -68,8 +74,8 @@ def bench_env(domain: str, steps: int, action_repeat: int = 2, size: int = 64,
               shadowsize: int = 0) -> float:
     """frames/s of our single env (with the task reward, as the raw loop computes one too)."""
     suite_name, task, _, _ = DOMAINS[domain]
-    env = make_env(suite_name, task, 0, image_size=size, action_repeat=action_repeat,
-                   shadowsize=shadowsize)
+    env = make_env(suite_name, task, base_embodiment(suite_name), image_size=size,
+                   action_repeat=action_repeat, shadowsize=shadowsize)
     acts = np.random.default_rng(0).uniform(-1, 1, (steps,) + env.action_space.shape)
     acts = acts.astype(np.float32)
     env.reset(seed=0)
@@ -85,12 +91,13 @@ def bench_env(domain: str, steps: int, action_repeat: int = 2, size: int = 64,
 
 def bench_vector(domain: str, steps: int, workers: int, action_repeat: int = 2,
                  size: int = 64) -> float:
-    """frames/s (all workers together) of the vector env, one embodiment per worker."""
+    """frames/s (all workers together) of the vector env; every worker runs the base embodiment
+    (with its own seed), so that the per-frame work matches the other variants."""
     from envs.vector import VectorEnv
     suite_name, task, _, _ = DOMAINS[domain]
-    spec = get_suite(suite_name)
-    fns = [functools.partial(make_env, suite_name, task, spec.all_ids[i % spec.num_embodiments],
-                             image_size=size, action_repeat=action_repeat) for i in range(workers)]
+    eid = base_embodiment(suite_name)
+    fns = [functools.partial(make_env, suite_name, task, eid, image_size=size,
+                             action_repeat=action_repeat) for _ in range(workers)]
     vec = VectorEnv(fns)
     try:
         acts = np.random.default_rng(0).uniform(-1, 1, (steps, workers) + vec.action_space.shape)

@@ -40,14 +40,17 @@ def sync(device):
 
 
 def timed(fn, reps, device):
-    times = []
+    """-> (median wall ms, median process CPU ms). CPU time / threads approximates the wall time on an
+    idle machine when the cores are shared with other jobs."""
+    times, cpu = [], []
     for _ in range(reps):
         sync(device)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
         sync(device)
         times.append(time.perf_counter() - t)
-    return statistics.median(times) * 1000
+        cpu.append(time.process_time() - c)
+    return statistics.median(times) * 1000, statistics.median(cpu) * 1000
 
 
 def main():
@@ -94,12 +97,13 @@ def main():
     for _ in range(args.warmup):
         wm_only()
         agent.update(batch)
-    wm_ms = timed(wm_only, args.reps, device)
-    full_ms = timed(lambda: agent.update(batch), args.reps, device)
+    wm_ms, wm_cpu = timed(wm_only, args.reps, device)
+    full_ms, full_cpu = timed(lambda: agent.update(batch), args.reps, device)
     print(f"device={device} precision={agent.precision} preset={args.preset} batch={args.batch}x{args.length} "
           f"threads={torch.get_num_threads()} method={args.method} phase={args.phase}")
-    print(f"world model : {1000 / wm_ms:7.3f} updates/s  {wm_ms:9.1f} ms/update")
-    print(f"full update : {1000 / full_ms:7.3f} updates/s  {full_ms:9.1f} ms/update")
+    print(f"world model : {1000 / wm_ms:7.3f} updates/s  {wm_ms:9.1f} ms/update  (process CPU {wm_cpu:9.1f} ms)")
+    print(f"full update : {1000 / full_ms:7.3f} updates/s  {full_ms:9.1f} ms/update  (process CPU {full_cpu:9.1f} ms)")
+    print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
     if device.type == "cuda":
         print(f"peak_cuda_memory_mb={torch.cuda.max_memory_allocated() / 2**20:.0f}")
     print(f"peak_rss_mb={resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")

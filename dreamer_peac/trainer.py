@@ -43,20 +43,23 @@ class EnvFactory:
     reward_free: bool
     obs_state: bool
     shadowsize: int
+    pixels: bool = True   # False: a state-only agent, so the env skips rendering
 
     def __call__(self, eid: int):
         import envs
 
+        extra = {} if self.pixels else {"pixels": False}
         return envs.make_env(self.suite, self.task, eid, seed=self.seed, image_size=self.image_size,
                              action_repeat=self.action_repeat, episode_frames=self.episode_frames,
                              reward_free=self.reward_free, obs_state=self.obs_state,
-                             shadowsize=self.shadowsize)
+                             shadowsize=self.shadowsize, **extra)
 
 
 def env_factory(cfg: Config, reward_free: bool) -> EnvFactory:
     e = cfg.env
     return EnvFactory(e.suite, e.task, cfg.seed, e.image_size, e.action_repeat, e.episode_frames,
-                      reward_free, e.obs_state or cfg.model.obs == "state", e.shadowsize)
+                      reward_free, e.obs_state or cfg.model.obs == "state", e.shadowsize,
+                      pixels=cfg.model.obs == "pixels")
 
 
 def resolve_device(cfg: Config) -> torch.device:

@@ -16,7 +16,8 @@ class ActionProjector:
             raise ValueError(f"action dims must be >= 1, got native_dim={native_dim}, "
                              f"unified_dim={unified_dim}")
         if native_dim > unified_dim:
-            raise ValueError(f"native action dim {native_dim} exceeds the unified dim {unified_dim}")
+            raise ValueError(f"native action dim {native_dim} exceeds the unified dim "
+                             f"{unified_dim}")
         self.native_dim = native_dim
         self.unified_dim = unified_dim
 
@@ -25,7 +26,7 @@ class ActionProjector:
         return self.native_dim == self.unified_dim
 
     def to_native(self, action: np.ndarray) -> np.ndarray:
-        """Unified (..., unified_dim) -> native (..., native_dim), by slicing (a view when possible)."""
+        """Unified (..., unified_dim) -> native (..., native_dim), by slicing (a view)."""
         action = np.asarray(action)
         if action.shape[-1:] != (self.unified_dim,):
             raise ValueError(f"expected an action of shape (..., {self.unified_dim}), got "

@@ -95,7 +95,7 @@ DOMAINS: Dict[str, DomainDef] = {
 
 def validate_args(suite: SuiteSpec, task: str, embodiment_id, image_size, action_repeat,
                   episode_frames, camera, shadowsize) -> Tuple[EmbodimentSpec, int]:
-    """Checks everything that can be checked without building a model. Returns (embodiment, camera)."""
+    """Checks all that can be checked without building a model. Returns (embodiment, camera)."""
     suite.check_task(task)
     emb = suite.embodiment(embodiment_id)
     if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) \
@@ -135,7 +135,8 @@ class DMCEnv(gym.Env):
                  render_mode: Optional[str] = "rgb_array"):
         spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
         if spec.kind != "dmc" or spec.domain not in DOMAINS:
-            raise ValueError(f"suite {spec.name!r} is not a DMC suite; DMC domains: {list(DOMAINS)}")
+            raise ValueError(f"suite {spec.name!r} is not a DMC suite; DMC domains: "
+                             f"{list(DOMAINS)}")
         emb, camera = validate_args(spec, task, embodiment_id, image_size, action_repeat,
                                     episode_frames, camera, shadowsize)
         self.suite, self.embodiment, self.task_name = spec, emb, task
@@ -259,7 +260,8 @@ class DMCEnv(gym.Env):
                                "(truncated=True); call reset()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.projector.unified_dim,):
-            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got {a.shape}")
+            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got "
+                             f"{a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action has non-finite values: {a}")
         ctrl = self.projector.to_native(np.clip(a, -1.0, 1.0))

@@ -26,7 +26,7 @@ class EmbodimentSpec:
     params: Mapping[str, float]    # e.g. {"mass": 0.4}; {} for the base robot of a robot-mix suite
     train: bool
     action_dim: int                # native action size
-    robot: Optional[str] = None    # robot model for suites that mix robots (robosuite: "Panda", ...)
+    robot: Optional[str] = None    # robot model in suites that mix robots (robosuite: "Panda")
 
     @property
     def split(self) -> str:
@@ -50,7 +50,7 @@ class SuiteSpec:
     camera: Optional[int]          # default camera index (None: the env module decides)
     embodiments: Tuple[EmbodimentSpec, ...]
     action_dim: int                # unified action size
-    pretrain_task: Optional[str] = None   # the task whose dynamics pre-training runs on (reward-free)
+    pretrain_task: Optional[str] = None   # the task whose dynamics reward-free pre-training uses
 
     @property
     def train_ids(self) -> List[int]:
@@ -105,8 +105,8 @@ class SuiteSpec:
                 ids = [int(x) for x in key.split(",") if x.strip() != ""]
             except ValueError:
                 raise ValueError(f"cannot read embodiment selection {which!r}; use 'train', "
-                                 f"'unseen', 'all' or comma-separated ids from {self._ids_text()}") \
-                    from None
+                                 f"'unseen', 'all' or comma-separated ids from "
+                                 f"{self._ids_text()}") from None
         else:
             ids = [int(x) for x in which]
         if not ids:
@@ -129,7 +129,8 @@ class SuiteSpec:
 def _scaled_suite(name, domain, param, tasks, camera, action_dim, train, unseen, pretrain_task):
     embs = []
     for i, v in enumerate(list(train) + list(unseen)):
-        embs.append(EmbodimentSpec(id=i, name=f"{param}_{float(v)}", params=MappingProxyType({param: float(v)}),
+        embs.append(EmbodimentSpec(id=i, name=f"{param}_{float(v)}",
+                                   params=MappingProxyType({param: float(v)}),
                                    train=i < len(train), action_dim=action_dim))
     return SuiteSpec(name=name, kind="dmc", domain=domain, param=param, tasks=tuple(tasks),
                      camera=camera, embodiments=tuple(embs), action_dim=action_dim,

@@ -23,9 +23,9 @@ Choices (fixed for every arm, so that only the robot differs):
   ``episode_frames // action_repeat`` agent steps, then ``truncated=True`` (never ``terminated``;
   robosuite's own ``done`` is off). ``horizon=`` (agent steps) overrides ``episode_frames``, for small
   test runs. The benchmark's horizon is robosuite's standard 500 control steps (25 s), this module's
-  default; :func:`envs.make_env` passes the config's ``episode_frames`` / ``action_repeat`` (whose DMC
-  defaults, 1000 / 2, would give 1000 control steps), so robosuite runs should set
-  ``env.episode_frames=500``.
+  default (with ``action_repeat=1``), used when :func:`envs.make_env` gets neither argument. The
+  trainer passes the config's ``env.episode_frames`` / ``env.action_repeat``, whose DMC defaults
+  (1000 / 2) would give 1000 control steps, so robosuite runs should set ``env.episode_frames=500``.
 * Rewards: robosuite's dense shaped rewards (``reward_shaping=True``, ``reward_scale=1.0``, at most 1
   per control step). ``reward_free=True`` (pre-training): the task reward is never computed (the
   env's ``reward`` method is replaced by a constant 0), reward is always 0.0 and info has neither
@@ -39,6 +39,9 @@ Choices (fixed for every arm, so that only the robot differs):
   With robosuite's default ``hard_reset=True`` every reset builds a new render context and the old one
   is garbage-collected later, freeing its GL objects while another context is current; frames then
   intermittently come out as noise. :func:`is_noise_frame` detects such frames.
+* Cost: a 64x64 agentview frame takes ~40-90 ms on llvmpipe (reflective floor / table and 4x MSAA,
+  robosuite's look, kept by default), a control step ~7-10 ms. ``fast_render=True`` (opt-in, for CPU
+  tests and smoke runs) turns reflections and MSAA off: ~15 ms a frame.
 * Several envs in one process (the round-robin, in-process mode): robosuite never makes its render
   context current before rendering, so an env renders into whichever context was created last (a blank
   frame). This module makes the env's own context current before every render and frees its GL objects
@@ -259,7 +262,9 @@ def make_robosuite_env(suite_spec, embodiment_spec, task: str, seed: Optional[in
     ``suite_spec``: a robosuite :class:`SuiteSpec` (or its name); ``embodiment_spec``: an
     :class:`EmbodimentSpec` of it (or its id). Keywords: ``action_repeat`` (1), ``episode_frames``
     (500 control steps), ``horizon`` (agent steps; overrides episode_frames), ``shadowsize`` (0: the
-    model's own), ``camera`` ("agentview"), ``reward_shaping`` (True), ``render_mode``.
+    model's own), ``camera`` ("agentview"), ``reward_shaping`` (True), ``fast_render`` (False; True
+    turns off reflections and multisample anti-aliasing: ~3x faster frames on a CPU, a different
+    look, so not for the benchmark's numbers), ``render_mode``.
     """
     return RobosuiteEnv(suite_spec, embodiment_spec, task, seed=seed, image_size=image_size,
                         reward_free=reward_free, obs_state=obs_state, **kw)
@@ -275,7 +280,7 @@ class RobosuiteEnv(gym.Env):
                  action_repeat: int = DEFAULT_ACTION_REPEAT,
                  episode_frames: int = DEFAULT_EPISODE_FRAMES, horizon: Optional[int] = None,
                  shadowsize: int = 0, camera: str = CAMERA, reward_shaping: bool = True,
-                 render_mode: Optional[str] = "rgb_array"):
+                 fast_render: bool = False, render_mode: Optional[str] = "rgb_array"):
         spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
         if spec.kind != "robosuite":
             raise ValueError(f"suite {spec.name!r} is not a robosuite suite; robosuite suites: "
@@ -330,9 +335,17 @@ class RobosuiteEnv(gym.Env):
             env.modify_observable(name, "enabled", False)
         if self.reward_free:
             env.reward = lambda action=None: 0.0      # the task reward is never computed
-        if shadowsize:
-            env.sim.model._model.vis.quality.shadowsize = shadowsize   # noqa: SLF001
+        self.fast_render = bool(fast_render)
+        if shadowsize or self.fast_render:
+            vis = env.sim.model._model.vis   # noqa: SLF001
+            if shadowsize:
+                vis.quality.shadowsize = shadowsize
+            if self.fast_render:
+                vis.quality.offsamples = 0          # no multisample anti-aliasing
             self._rebuild_render_context()
+        if self.fast_render:
+            import mujoco  # noqa: PLC0415
+            self._render_context().scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
         # --- spaces ---
         self.native_action_dim = int(env.action_dim)

@@ -75,7 +75,8 @@ def quadruped_torso_velocity_x(physics) -> float:
 
 
 def quadruped_com_height(physics) -> float:
-    return float(physics.named.data.subtree_com["torso", "z"])
+    """Height of the centre of mass: URLB's ``center_of_mass`` sensor (subtreecom of the torso)."""
+    return float(physics.named.data.sensordata["center_of_mass"][2])
 
 
 # ---------------------------------------------------------------------------------------------

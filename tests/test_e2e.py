@@ -63,6 +63,21 @@ def test_pretrain_finetune_eval(tmp_path, method):
     ev = read_jsonl(out / "eval.jsonl")
     assert sorted(r["embodiment_id"] for r in ev) == [5, 6, 7, 8]
 
+    if method == "peac_lbs":
+        # t-SNE of latent states on the unseen embodiments, from the pre-training snapshot
+        ts = tmp_path / "tsne"
+        assert main(["tsne", f"snapshot={pre / 'snapshots' / '480.pt'}", "embodiments=unseen", "episodes=1",
+                     f"out={ts}"]) == 0
+        import csv
+        rows = list(csv.DictReader((ts / "tsne.csv").open()))
+        assert len(rows) == 4 * 40  # 4 unseen embodiments x 40 agent steps
+        assert sorted({int(r["embodiment_id"]) for r in rows}) == [5, 6, 7, 8]
+        assert (ts / "tsne.png").stat().st_size > 0
+        # the report over the fine-tuning run
+        rep = tmp_path / "report"
+        assert main(["report", str(tmp_path), "--out", str(rep), "--reps", "100"]) == 0
+        assert any(rep.glob("*.md")) and any(rep.glob("*.csv"))
+
 
 def test_pretraining_never_reads_the_env_reward(tmp_path, monkeypatch):
     """Every env reward is NaN: if pre-training fed it anywhere, the loss would be NaN and the run

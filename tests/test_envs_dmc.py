@@ -55,7 +55,8 @@ def test_gymnasium_checker_and_registration():
     for name in envs.list_suites():
         for task in get_suite(name).tasks:
             assert envs.gym_id(name, task) in gym.registry
-    e = gym.make("dreamer_peac/quadruped_damping-jump-v0", embodiment_id=6, reward_free=True, **SHORT)
+    e = gym.make("dreamer_peac/quadruped_damping-jump-v0", embodiment_id=6, reward_free=True,
+                 **SHORT)
     obs, info = e.reset(seed=0)
     assert info["embodiment_id"] == 6 and info["embodiment_scale"] == 0.8
     e.close()

@@ -32,6 +32,8 @@ def test_real_egl_failure_falls_back_to_osmesa(monkeypatch):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.setenv("MUJOCO_EGL_DEVICE_ID", "999")
     assert rendering.probe_backend("egl")[0] is False
+    if not rendering.probe_backend("osmesa")[0]:
+        pytest.skip("OSMesa (libosmesa6) is not installed here")
     lines = []
     assert rendering.select_backend(log=lines.append) == "osmesa"
     assert os.environ["MUJOCO_GL"] == "osmesa"

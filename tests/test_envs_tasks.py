@@ -53,9 +53,10 @@ def _walker_formula(physics, task):
     return stand * (5 * move + 1) / 6
 
 
+SMALL_SPIN = dict(z=-0.1, vx=0.4, wy=0.45)      # 0 < L_y < 5: inside the flip term's margin
 WALKER_STATES = [dict(), dict(z=-0.4, pitch=0.5, vx=0.7), dict(z=-0.9, pitch=2.0, vx=6.0, wy=-4.0),
-                 dict(z=0.1, vx=9.0, wy=8.0), dict(z=-0.1, vx=0.4, wy=0.45), dict(z=-0.2, pitch=-0.3, vx=1.2, wy=2.5,
-                                                   joints=[0.3, -0.5, 0.2, -0.4, -1.0, 0.1])]
+                 dict(z=0.1, vx=9.0, wy=8.0), SMALL_SPIN,
+                 dict(z=-0.2, pitch=-0.3, vx=1.2, wy=2.5, joints=[0.3, -0.5, 0.2, -0.4, -1.0, 0.1])]
 
 
 @pytest.mark.parametrize("task", ["stand", "walk", "run", "flip"])
@@ -74,7 +75,7 @@ def test_walker_rewards_match_formula_and_dm_control(walker_physics, task):
         values.append(ours)
     assert len(set(np.round(values, 9))) > 2          # the states really differ in reward
     if task == "flip":   # some state is inside the margin of the spin term (0 < L_y < 5)
-        _set_walker(walker_physics, **WALKER_STATES[4])
+        _set_walker(walker_physics, **SMALL_SPIN)
         assert 0 < tasks.walker_angular_momentum(walker_physics) < 5
 
 

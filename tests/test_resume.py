@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-ARGS = ["preset=small", "env.suite=walker_mass", "env.episode_frames=60", "train.batch_size=4",
+ARGS = ["preset=small", "env.suite=walker_mass", "model.obs=state", "env.episode_frames=60", "train.batch_size=4",
         "train.batch_length=8", "train.seed_frames=120", "train.train_every=30", "train.log_every=60",
         "train.replay_capacity=20000", "model.horizon=4", "logger.tensorboard=false", "logger.progress=false",
         "train.checkpoint_minutes=0", "train.snapshot_frames=[]", "train.frames=1500", "method=peac_lbs"]

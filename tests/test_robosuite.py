@@ -19,29 +19,41 @@ ARMS = ["Panda", "IIWA", "Kinova3", "Jaco"]
 NATIVE_DIMS = {"door": 7, "lift": 7, "peg_in_hole": 12}   # OSC_POSE 6 + gripper 1; no grippers
 
 
-def _green_rows(img_chw):
-    img = img_chw.transpose(1, 2, 0).astype(int)
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    mask = (g > 100) & (r < g - 60) & (b < g - 60)
-    ys, _ = np.nonzero(mask)
-    return ys
-
-
-def _paint_hand_green(env):
-    """Paints the first arm's last link, hand and everything it holds pure green (no material)."""
-    rs = env.unwrapped_robosuite
-    model = rs.sim.model._model
-    hand = model.body_parentid[model.body(rs.robots[0].robot_model.eef_name["right"]).id]
-    geoms = []
+def _subtree_geoms(model, root):
+    out = []
     for g in range(model.ngeom):
         b = model.geom_bodyid[g]
-        while b not in (0, hand):
+        while b not in (0, root):
             b = model.body_parentid[b]
-        if b == hand and model.geom_rgba[g, 3] > 0:
-            geoms.append(g)
-    assert geoms
-    model.geom_rgba[geoms] = [0.0, 1.0, 0.0, 1.0]
-    model.geom_matid[geoms] = -1
+        if b == root and model.geom_rgba[g, 3] > 0:
+            out.append(g)
+    return out
+
+
+def _paint_arm_and_support(env):
+    """Paints the first arm green and what it stands on (its mount, the table) blue, unlit colours."""
+    import mujoco
+    rs = env.unwrapped_robosuite
+    model = rs.sim.model._model
+    base = model.body(rs.robots[0].robot_model.root_body).id
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in range(model.nbody)]
+    roots = [b for b in range(model.nbody)
+             if (model.body_parentid[b] == base and "mount" in names[b]) or names[b] == "table"]
+    support = sorted({g for b in roots for g in _subtree_geoms(model, b)})
+    arm = [g for g in _subtree_geoms(model, base) if g not in support]
+    assert arm and support
+    model.geom_rgba[arm] = [0.0, 1.0, 0.0, 1.0]
+    model.geom_matid[arm] = -1
+    model.geom_rgba[support] = [0.0, 0.0, 1.0, 1.0]
+    model.geom_matid[support] = -1
+
+
+def _rows_of(img_chw, channel):
+    x = img_chw.transpose(1, 2, 0).astype(int)
+    others = [c for c in range(3) if c != channel]
+    mask = ((x[..., channel] > 100) & (x[..., others[0]] < x[..., channel] - 60)
+            & (x[..., others[1]] < x[..., channel] - 60))
+    return np.nonzero(mask)[0]
 
 
 def _check_frame(img, size=64):
@@ -91,25 +103,27 @@ def test_pair_loads_frames_upright_projector(suite, eid):
             img = obs["image"].astype(np.float32)
             assert img[:, -16:].mean() > img[:, :16].mean() + 15
 
-        # semantic up/down: the hand moves down in the world -> down in the image (larger rows)
-        _paint_hand_green(env)
+        # semantic up/down: the arm stands on its mount / behind the table, so in an upright frame
+        # the arm is above (smaller rows than) what supports it; a flipped frame has it below
+        _paint_arm_and_support(env)
         sent = []
         step = rs.step
         rs.step = lambda a: (sent.append(np.array(a)), step(a))[1]
         obs, r, term, trunc, info = env.step(np.zeros(spec.action_dim, np.float32))
-        before = _green_rows(obs["image"])
+        arm, support = _rows_of(obs["image"], 1), _rows_of(obs["image"], 2)
+        assert arm.size >= 30 and support.size >= 100, (arm.size, support.size)
+        assert arm.mean() + 8 < support.mean(), (arm.mean(), support.mean())
+        # actions reach the arm(s): OSC delta z = -1 (-5 cm per step) lowers every end effector
+        eef_z = lambda: [rs.sim.data.site_xpos[rb.eef_site_id["right"]][2] for rb in rs.robots]
+        z0 = eef_z()
         down = np.zeros(spec.action_dim, np.float32)
-        down[2] = -1.0                                  # first arm: OSC delta z, -5 cm per step
+        down[2] = -1.0                                  # first arm: OSC delta z
         if task == "peg_in_hole":
             down[6 + 2] = -1.0                          # second arm
-        for _ in range(6):
+        for _ in range(3):
             obs, r, term, trunc, info = env.step(down)
-        after = _green_rows(obs["image"])
         rs.step = step
-        assert before.size >= 10 and after.size >= 10
-        assert after.mean() > before.mean() + 2.0, (before.mean(), after.mean())
-        print(f"{suite} {ARMS[eid]}: hand rows {before.mean():.1f} -> {after.mean():.1f}, "
-              f"{before.size} px")
+        assert all(z1 < z - 0.02 for z, z1 in zip(z0, eef_z())), (z0, eef_z())
         _check_frame(obs["image"])
         # what robosuite received is the slice of the unified action
         assert all(a.shape == (NATIVE_DIMS[task],) for a in sent)
@@ -245,6 +259,20 @@ def test_image_out_buffer():
         assert env.render().shape == (32, 32, 3)
     finally:
         env.close()
+
+
+def test_fast_render_looks_the_same():
+    frames = []
+    for fast in (False, True):
+        env = make_env("robosuite_door", "door", 0, seed=0, fast_render=fast)
+        try:
+            obs, _ = env.reset(seed=0)
+            _check_frame(obs["image"])
+            frames.append(obs["image"].astype(np.int16))
+        finally:
+            env.close()
+    diff = np.abs(frames[0] - frames[1]).mean()
+    assert 0.0 < diff < 12.0, diff      # no reflections / anti-aliasing, same scene
 
 
 # ---------------------------------------------------------------------------------------------

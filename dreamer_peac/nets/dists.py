@@ -21,11 +21,12 @@ def onehot_st_sample(logits: Tensor) -> Tensor:
     sample + probs - sg(probs) (DreamerV2 OneHotDist). logits (..., C) -> (..., C)."""
     logits = logits.float()
     probs = logits.softmax(-1)
-    # Gumbel-max: argmax(logits + Gumbel noise) is an exact categorical sample (much faster than multinomial)
-    u = torch.rand_like(logits).clamp_(1e-20, 1.0)
-    index = (logits.detach() - torch.log(-torch.log(u))).argmax(-1)
+    # Inverse-CDF sampling: one uniform per latent, index = #{classes whose cumulative prob < u}. An exact
+    # categorical sample needing C times fewer random numbers than Gumbel-max (multinomial is slow on CPU).
+    u = torch.rand(probs.shape[:-1] + (1,), device=probs.device)
+    index = (probs.detach().cumsum(-1) < u).sum(-1).clamp_(max=probs.shape[-1] - 1)
     sample = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
-    return sample + probs - probs.detach()
+    return sample + (probs - probs.detach())          # value exactly one-hot, gradient of probs
 
 
 def onehot_mode(logits: Tensor) -> Tensor:

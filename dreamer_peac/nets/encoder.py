@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .heads import mlp
@@ -27,7 +28,13 @@ class ConvEncoder(nn.Module):
         self.out_dim = ch * size * size
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x).flatten(1)
+        x = self.net[:-2](x)
+        last = self.net[-2]
+        # The last conv (6x6 -> 2x2) as im2col + one matmul: the same function, but oneDNN's bf16 weight
+        # gradient for this tiny spatial size is several times slower than a plain matmul.
+        cols = F.unfold(x, last.kernel_size, stride=last.stride).transpose(1, 2)        # (N, L, Cin*k*k)
+        out = F.linear(cols, last.weight.flatten(1).to(cols.dtype), last.bias.to(cols.dtype))  # (N, L, Cout)
+        return F.elu(out).transpose(1, 2).flatten(1)                                   # (N, Cout*L) = (C,H,W) order
 
 
 class MLPEncoder(nn.Module):
