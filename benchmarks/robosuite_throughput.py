@@ -11,17 +11,22 @@
 * ``fast``: the wrapper with ``fast_render=True`` (no reflections, no MSAA; a different look).
 * ``physics``: raw robosuite with no camera at all (the ceiling set by physics + controller).
 
-Uniform random actions; an untimed reset and warm-up step first. Timings are single process, single
+Uniform random actions; an untimed reset and warm-up step first; ``--rounds N`` keeps the best of N
+interleaved rounds. Timings are single process, single
 thread (llvmpipe may use more cores for rasterisation), and noisy on a shared machine.
 :func:`robosuite_section` is what ``benchmarks/env_throughput.py`` calls.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 SUITE_OF_TASK = {"door": "robosuite_door", "lift": "robosuite_lift", "peg_in_hole": "robosuite_peg_in_hole"}
 
@@ -75,12 +80,14 @@ def _wrap_rate(task: str, eid: int, steps: int, image_size: int, fast: bool = Fa
 
 def robosuite_section(tasks: Sequence[str] = ("lift",), arms: Optional[Sequence[str]] = None,
                       steps: int = 30, image_size: int = 64, physics: bool = True,
-                      fast: bool = True, log: Optional[Callable[[str], None]] = print) -> List[Dict]:
+                      fast: bool = True, rounds: int = 1,
+                      log: Optional[Callable[[str], None]] = print) -> List[Dict]:
     """Prints (through ``log``) and returns one row per (task, arm): pixel steps/s raw vs wrapper.
 
     ``arms``: robot names of the suite (default all four: Panda, IIWA, Kinova3, Jaco).
     Each row: task, arm, embodiment_id, raw, wrap, ratio (wrap / raw) and, with ``fast`` /
-    ``physics``, the ``fast_render=True`` wrapper rate / the no-render rate.
+    ``physics``, the ``fast_render=True`` wrapper rate / the no-render rate. With ``rounds`` > 1 the
+    variants run that many times, interleaved, and the best round is kept (the machine may be shared).
     """
     from envs import get_suite
     log = log or (lambda _m: None)
@@ -101,15 +108,23 @@ def robosuite_section(tasks: Sequence[str] = ("lift",), arms: Optional[Sequence[
                 raise ValueError(f"unknown arm {arm!r} for {spec.name}; valid arms: {names}")
             eid = names.index(arm)
             robot = spec.embodiment(eid).robot or arm
-            raw = _raw_rate(task, robot, steps, image_size, camera=True)
-            wrap = _wrap_rate(task, eid, steps, image_size)
-            row = dict(task=task, arm=arm, embodiment_id=eid, raw=raw, wrap=wrap, ratio=wrap / raw)
+            variants = {"raw": lambda: _raw_rate(task, robot, steps, image_size, camera=True),
+                        "wrap": lambda: _wrap_rate(task, eid, steps, image_size)}
+            if fast:
+                variants["fast"] = lambda: _wrap_rate(task, eid, steps, image_size, fast=True)
+            if physics:
+                variants["physics"] = lambda: _raw_rate(task, robot, steps, image_size,
+                                                        camera=False)
+            best = {k: 0.0 for k in variants}
+            for _ in range(max(1, int(rounds))):
+                for k, fn in variants.items():
+                    best[k] = max(best[k], fn())
+            raw, wrap = best["raw"], best["wrap"]
+            row = dict(task=task, arm=arm, embodiment_id=eid, ratio=wrap / raw, **best)
             line = f"  {task:<12} {arm:<8} {raw:7.1f} {wrap:7.1f} {wrap / raw:8.2f}"
             if fast:
-                row["fast"] = _wrap_rate(task, eid, steps, image_size, fast=True)
                 line += f" {row['fast']:7.1f}"
             if physics:
-                row["physics"] = _raw_rate(task, robot, steps, image_size, camera=False)
                 line += f" {row['physics']:8.1f}"
             log(line)
             rows.append(row)
@@ -124,10 +139,11 @@ def main(argv=None) -> None:
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--no-physics", action="store_true", help="skip the no-render column")
     p.add_argument("--no-fast", action="store_true", help="skip the fast_render column")
+    p.add_argument("--rounds", type=int, default=1, help="interleaved rounds, best kept")
     a = p.parse_args(argv)
     arms = [s.strip() for s in a.arms.split(",")] if a.arms else None
     robosuite_section(a.task, arms, steps=a.steps, image_size=a.size, physics=not a.no_physics,
-                      fast=not a.no_fast)
+                      fast=not a.no_fast, rounds=a.rounds)
 
 
 if __name__ == "__main__":

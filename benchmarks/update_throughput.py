@@ -50,6 +50,7 @@ def timed(fn, reps, device):
         sync(device)
         times.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
+    timed.last_min = min(times) * 1000
     return statistics.median(times) * 1000, statistics.median(cpu) * 1000
 
 
@@ -98,11 +99,13 @@ def main():
         wm_only()
         agent.update(batch)
     wm_ms, wm_cpu = timed(wm_only, args.reps, device)
+    wm_min = timed.last_min
     full_ms, full_cpu = timed(lambda: agent.update(batch), args.reps, device)
+    full_min = timed.last_min
     print(f"device={device} precision={agent.precision} preset={args.preset} batch={args.batch}x{args.length} "
           f"threads={torch.get_num_threads()} method={args.method} phase={args.phase}")
-    print(f"world model : {1000 / wm_ms:7.3f} updates/s  {wm_ms:9.1f} ms/update  (process CPU {wm_cpu:9.1f} ms)")
-    print(f"full update : {1000 / full_ms:7.3f} updates/s  {full_ms:9.1f} ms/update  (process CPU {full_cpu:9.1f} ms)")
+    print(f"world model : {1000 / wm_ms:7.3f} updates/s  {wm_ms:9.1f} ms/update  (process CPU {wm_cpu:9.1f} ms, min wall {wm_min:.1f} ms)")
+    print(f"full update : {1000 / full_ms:7.3f} updates/s  {full_ms:9.1f} ms/update  (process CPU {full_cpu:9.1f} ms, min wall {full_min:.1f} ms)")
     print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
     if device.type == "cuda":
         print(f"peak_cuda_memory_mb={torch.cuda.max_memory_allocated() / 2**20:.0f}")

@@ -217,8 +217,8 @@ def preset_path(kind: str, name: str) -> Path:
 def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Config:
     """Build a validated Config from defaults, presets and `key=value` overrides.
 
-    The model-size preset (`preset=small`) and the method preset (`method=peac_lbs`, or
-    `method.name=peac_lbs`) are YAML files under configs/ (at the repository root); they are applied before the
+    The model-size preset (`preset=small`), the suite defaults (`env.suite=robosuite_lift`, where a
+    file exists) and the method preset (`method=peac_lbs`, or `method.name=peac_lbs`) are YAML files under configs/ (at the repository root); they are applied before the
     other overrides, so an explicit override always wins.
     """
     overrides = parse_overrides(overrides)
@@ -230,6 +230,9 @@ def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Co
     layers = []
     if preset is not None or base is None:
         layers.append(("preset", preset or "paper"))
+    suite = kv.get("env.suite")
+    if suite is not None and (CONFIG_DIR / "suite" / f"{suite}.yaml").exists():
+        layers.append(("suite", suite))  # suite defaults (robosuite: its own horizon and action repeat)
     if method is not None:
         layers.append(("method", method))
     for kind, name in layers:

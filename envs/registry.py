@@ -165,8 +165,9 @@ SUITES: Mapping[str, SuiteSpec] = MappingProxyType({s.name: s for s in [
     # Robosuite (implemented in envs/robosuite_env.py): OSC_POSE, 7-d unified actions.
     _robot_suite("robosuite_door", "door", "door", 7, _ROBOTS_TRAIN, _ROBOTS_UNSEEN),
     _robot_suite("robosuite_lift", "lift", "lift", 7, _ROBOTS_TRAIN, _ROBOTS_UNSEEN),
-    # The two-arm peg-in-hole task: two arms, 2 x 7 = 14 unified action dims.
-    _robot_suite("robosuite_peg_in_hole", "peg_in_hole", "peg_in_hole", 14, _ROBOTS_TRAIN,
+    # The two-arm peg-in-hole task: two arms without grippers (the peg and the hole are the end
+    # effectors), 2 x 6 = 12 unified action dims.
+    _robot_suite("robosuite_peg_in_hole", "peg_in_hole", "peg_in_hole", 12, _ROBOTS_TRAIN,
                  _ROBOTS_UNSEEN),
 ]})
 

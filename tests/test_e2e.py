@@ -130,3 +130,20 @@ def test_bad_input_errors_before_compute(tmp_path, capsys):
     bad.write_bytes(b"not a checkpoint")
     assert main(["finetune", f"snapshot={bad}", "task=walk"]) == 2
     assert "bad.pt" in capsys.readouterr().err
+
+
+def test_robosuite_lift_pretrain_finetune_eval_covers_jaco(tmp_path):
+    rs = ["preset=small", "env.suite=robosuite_lift", "env.episode_frames=40", "train.batch_size=4",
+          "train.batch_length=8", "train.train_every=40", "train.log_every=80", "train.replay_capacity=20000",
+          "model.horizon=4", "logger.progress=false", "logger.tensorboard=false"]
+    pre = tmp_path / "pre"
+    assert main(["pretrain", "method=peac", *rs, "train.frames=160", "train.seed_frames=80",
+                 "train.snapshot_frames=[]", f"run_dir={pre}"]) == 0
+    ft = tmp_path / "ft"
+    assert main(["finetune", f"snapshot={pre / 'snapshots' / '160'}", "task=lift", "train.frames=80",
+                 "train.seed_frames=40", "train.eval_every=80", "train.eval_episodes=1", "logger.progress=false",
+                 f"run_dir={ft}"]) == 0
+    rows = read_jsonl(ft / "eval.jsonl")
+    assert [(r["embodiment_name"], r["split"]) for r in rows] == [
+        ("Panda", "train"), ("IIWA", "train"), ("Kinova3", "train"), ("Jaco", "unseen")]
+    assert all(np.isfinite(r["return_mean"]) for r in rows)

@@ -38,7 +38,7 @@ def test_tasks_cameras_and_robosuite_entries():
     assert get_suite("walker_mass").camera == 0 and get_suite("quadruped_damping").camera == 2
     assert get_suite("walker_mass").action_dim == 6 and get_suite("quadruped_mass").action_dim == 12
     for name, task, dim in [("robosuite_door", "door", 7), ("robosuite_lift", "lift", 7),
-                            ("robosuite_peg_in_hole", "peg_in_hole", 14)]:
+                            ("robosuite_peg_in_hole", "peg_in_hole", 12)]:
         s = get_suite(name)
         assert s.kind == "robosuite" and s.tasks == (task,) and s.action_dim == dim
         assert [s.embodiment(i).robot for i in s.train_ids] == ["Panda", "IIWA", "Kinova3"]

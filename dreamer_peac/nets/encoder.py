@@ -30,11 +30,14 @@ class ConvEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.net[:-2](x)
         last = self.net[-2]
-        # The last conv (6x6 -> 2x2) as im2col + one matmul: the same function, but oneDNN's bf16 weight
-        # gradient for this tiny spatial size is several times slower than a plain matmul.
-        cols = F.unfold(x, last.kernel_size, stride=last.stride).transpose(1, 2)        # (N, L, Cin*k*k)
-        out = F.linear(cols, last.weight.flatten(1).to(cols.dtype), last.bias.to(cols.dtype))  # (N, L, Cout)
-        return F.elu(out).transpose(1, 2).flatten(1)                                   # (N, Cout*L) = (C,H,W) order
+        # The last conv (6x6 -> 2x2 for 64x64 frames) as patches + one matmul: the same function, but
+        # oneDNN's bf16 weight gradient (and unfold on channels_last) at this tiny size is several times slower.
+        k, s = last.kernel_size[0], last.stride[0]
+        n_out = (x.shape[-1] - k) // s + 1
+        patches = torch.stack([x[:, :, i * s:i * s + k, j * s:j * s + k].flatten(1)       # (N, Cin*k*k)
+                               for i in range(n_out) for j in range(n_out)], 1)            # (N, L, Cin*k*k)
+        out = F.linear(patches, last.weight.flatten(1).to(patches.dtype), last.bias.to(patches.dtype))
+        return F.elu(out).transpose(1, 2).flatten(1)          # (N, Cout*L), the (C, H, W) order of a conv
 
 
 class MLPEncoder(nn.Module):
