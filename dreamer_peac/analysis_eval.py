@@ -74,8 +74,11 @@ def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out
     agent, cfg, suite, make_env, device, state = load_agent(path)
     ids = suite.resolve_ids(embodiments)
     out = Path(out_dir) if out_dir else Path(path).parent.parent / f"tsne-{Path(path).stem}-{embodiments}"
-    feats, labels, meta = collect_features(agent, lambda eid, seed: make_env(eid), ids, episodes, max_steps,
-                                           deter_only, device)
+    from .driver import acting_threads
+
+    with acting_threads(device):
+        feats, labels, meta = collect_features(agent, lambda eid, seed: make_env(eid), ids, episodes, max_steps,
+                                               deter_only, device, seed=cfg.seed)
     names = {eid: suite.embodiment(eid).name for eid in ids}
     result = tsne_from_features(feats, labels, names, meta, out, perplexity=perplexity, seed=cfg.seed,
                                 title=f"{cfg.method.name} on {suite.name} ({embodiments})")

@@ -11,12 +11,29 @@ action that led to it, the reward received on arriving, and `is_first`.
 """
 from __future__ import annotations
 
+import contextlib
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
 
 MakeEnv = Callable[[int], "object"]  # embodiment id -> gymnasium env
+
+
+@contextlib.contextmanager
+def acting_threads(device: torch.device, threads: int = 1):
+    """Act with one CPU thread. A policy step at batch 1-9 gains nothing from more threads, and
+    OpenMP threads that spin beside the renderer's threads (llvmpipe) can slow a 1 ms step to 50 ms
+    on a busy 2-core machine. Updates keep torch's thread count."""
+    if device.type != "cpu":
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def episode_seed(seed: int, slot: int, episode: int) -> int:
@@ -146,7 +163,8 @@ class Collector:
     def step(self, policy_fn):
         """policy_fn(obs_torch, state) -> (out dict of tensors (B, ...), state)."""
         obs_t = obs_to_torch(self.obs, self.is_first, self.device)
-        out, self.state = policy_fn(obs_t, self.state)
+        with acting_threads(self.device):
+            out, self.state = policy_fn(obs_t, self.state)
         # the one device->host copy per step: the env needs the action on the CPU
         out_np = {k: v.detach().float().cpu().numpy() if v.is_floating_point() else v.detach().cpu().numpy()
                   for k, v in out.items()}

@@ -9,7 +9,7 @@ from typing import Callable, Dict, Iterable, List, Sequence
 import numpy as np
 import torch
 
-from .driver import EnvSlots, episode_seed, obs_to_torch
+from .driver import acting_threads, episode_seed, obs_to_torch
 
 EVAL_FIELDS = ["frame", "embodiment_id", "embodiment_name", "split", "return_mean", "return_std",
                "episodes", "returns", "method", "suite", "task", "seed", "phase"]
@@ -35,7 +35,9 @@ def evaluate(agent, make_env: Callable[[int], object], embodiment_ids: Sequence[
     for eid in embodiment_ids:
         env = make_env(eid)
         try:
-            returns = [run_episode(agent, env, episode_seed(seed + 10_000, eid, k), device) for k in range(episodes)]
+            with acting_threads(device):
+                returns = [run_episode(agent, env, episode_seed(seed + 10_000, eid, k), device)
+                           for k in range(episodes)]
         finally:
             env.close()
         emb = suite.embodiment(eid)
