@@ -126,6 +126,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--shadowsize", type=int, default=0,
                     help="also time our env with this shadow map size (0: skip)")
+    ap.add_argument("--robosuite", default="", metavar="TASKS",
+                    help="also time the robosuite arms on these tasks (comma-separated: door,lift,"
+                         "peg_in_hole, or all), raw robosuite against our wrapper")
+    ap.add_argument("--robosuite-steps", type=int, default=30)
     args = ap.parse_args(argv)
     backend = ensure_backend(log=print)
     print(f"domain={args.domain} steps/round={args.steps} rounds={args.rounds} backend={backend} "
@@ -144,6 +148,12 @@ def main(argv=None) -> dict:
     print(f"{'variant':<16}{'frames/s':>10}{'agent steps/s':>15}{'vs raw':>8}")
     for k, v in res.items():
         print(f"{k:<16}{v:>10.1f}{v / 2:>15.1f}{v / res['raw']:>8.3f}")
+    if args.robosuite:
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from robosuite_throughput import robosuite_section
+
+        tasks = ("door", "lift", "peg_in_hole") if args.robosuite == "all" else tuple(args.robosuite.split(","))
+        res["robosuite"] = robosuite_section(tasks=tasks, steps=args.robosuite_steps)
     print(f"env_vs_raw_camera={res['env'] / res['raw_camera']:.3f}")
     print(f"env_vs_raw={res['env'] / res['raw']:.3f}")
     return res

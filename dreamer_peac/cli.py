@@ -98,7 +98,10 @@ def cmd_protocol(args) -> int:
     picked, rest = _split(expand_aliases(args.overrides), ["seeds", "tasks"])
     seeds = [int(s) for s in picked.get("seeds", "0").split(",") if s != ""]
     tasks = picked["tasks"].split(",") if "tasks" in picked else None
-    run_protocol(rest, seeds=seeds, tasks=tasks, root=args.root)
+    # `finetune.KEY=VALUE` applies to the fine-tuning runs only (e.g. finetune.train.frames=50000)
+    ft = expand_aliases([w[len("finetune."):] for w in rest if w.startswith("finetune.")])
+    rest = [w for w in rest if not w.startswith("finetune.")]
+    run_protocol(rest, seeds=seeds, tasks=tasks, root=args.root, finetune_overrides=ft)
     return 0
 
 
@@ -157,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(phase, help=text)
         sp.add_argument("overrides", nargs="*", help="key=value config overrides")
         sp.add_argument("--resume", metavar="RUN_DIR", help="resume this run folder")
-    sp = sub.add_parser("protocol", help="pretrain per seed, then fine-tune every task (seeds=0,1,2)")
+    sp = sub.add_parser("protocol", help="pretrain per seed, then fine-tune every task (seeds=0,1,2; "
+                                         "tasks=a,b; finetune.KEY=VALUE for the fine-tuning runs only)")
     sp.add_argument("overrides", nargs="*")
     sp.add_argument("--root", default="runs/protocol", help="folder for the grid's runs")
     sp = sub.add_parser("eval", help="evaluate a snapshot or checkpoint on chosen embodiments")
