@@ -6,9 +6,20 @@ from typing import Optional
 
 import torch
 
-# CPU default of precision=auto. Measured on this project's 2-core AMX CPU at paper size, batch 16x50:
-# see the report in benchmarks/update_throughput.py (fp32 vs bf16). Kept here as one constant.
-CPU_AUTO_PRECISION = "fp32"
+# CPU default of precision=auto, on CPUs with native bf16 (AMX / AVX512-BF16). Measured on the project's
+# 2-core Sapphire-Rapids-class VM, paper preset, batch 16x50 (benchmarks/update_throughput.py), full update:
+# bf16 + channels_last about 2.0 s uncontended, fp32 about 4.2 s. A 300-update learning check on a toy image
+# task (small preset) gave the same image NLL (11344.9 vs 11344.9), reward NLL (0.94 vs 0.94) and imagined
+# return (6.01 vs 5.98) for bf16 and fp32. Without native bf16, CPU auto is fp32 (emulated bf16 is slow).
+CPU_AUTO_PRECISION = "bf16"
+
+
+def cpu_has_native_bf16() -> bool:
+    try:
+        flags = open("/proc/cpuinfo").read()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 def resolve_device(name: str = "auto") -> torch.device:
@@ -27,7 +38,7 @@ def resolve_precision(name: str, device: torch.device) -> str:
         return name
     if device.type == "cuda":
         return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
-    return CPU_AUTO_PRECISION
+    return CPU_AUTO_PRECISION if cpu_has_native_bf16() else "fp32"
 
 
 def autocast_dtype(precision: str) -> Optional[torch.dtype]:

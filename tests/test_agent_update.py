@@ -181,3 +181,12 @@ def test_observe_features():
     agent = make_agent("peac", "pretrain")
     f = agent.observe(make_batch(reward=False))
     assert f["feat"].shape == (3, 6, agent.wm.feat_dim) and f["deter"].shape[-1] == 64
+
+
+def test_precision_resolution():
+    from dreamer_peac.precision import cpu_has_native_bf16, resolve_precision
+    cpu = torch.device("cpu")
+    assert resolve_precision("auto", cpu) == ("bf16" if cpu_has_native_bf16() else "fp32")
+    assert resolve_precision("fp32", cpu) == "fp32"
+    with pytest.raises(ValueError):
+        resolve_precision("fp16", cpu)
