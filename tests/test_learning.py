@@ -13,7 +13,7 @@ from dreamer_peac.cli import main
 pytestmark = pytest.mark.slow
 
 COMMON = ["preset=small", "logger.progress=false", "logger.tensorboard=false", "train.snapshot_frames=[]",
-          "train.replay_capacity=100000", "env.episode_frames=500"]
+          "train.replay_capacity=100000"]
 
 
 def read_jsonl(path):
@@ -32,7 +32,7 @@ HALF_LOG_2PI = 0.5 * np.log(2 * np.pi)  # the floor of a unit-variance Normal NL
 def random_return(suite, task, episode_frames, episodes=3):
     import envs
 
-    env = envs.make_env(suite, task, 2, episode_frames=episode_frames, obs_state=True)
+    env = envs.make_env(suite, task, 2, episode_frames=episode_frames, obs_state=True, pixels=False)
     rng = np.random.default_rng(0)
     rets = []
     for k in range(episodes):
@@ -48,20 +48,21 @@ def random_return(suite, task, episode_frames, episodes=3):
 
 
 def test_dreamer_learns_walker_stand_from_states(tmp_path):
+    """States, not pixels: pixels are too slow for this budget on 2 cores (issue 3 allows it)."""
     run = tmp_path / "stand"
     assert main(["train", *COMMON, "suite=walker_mass", "task=stand", "embodiments=2", "env.eval_embodiments=2",
-                 "model.obs=state", "train.frames=16000", "train.seed_frames=2000", "train.batch_size=16",
-                 "train.batch_length=32", "train.log_every=2000", "train.eval_every=16000",
+                 "model.obs=state", "env.episode_frames=1000", "train.frames=20000", "train.seed_frames=5000",
+                 "train.batch_size=16", "train.batch_length=50", "train.log_every=5000", "train.eval_every=20000",
                  "train.eval_episodes=2", f"run_dir={run}"]) == 0
     metrics = read_jsonl(run / "metrics.jsonl")
     # compare the NLLs above their floor (the Normal's constant): reward 1 dim, state 24 dims (walker)
-    r0, r1 = (v - HALF_LOG_2PI for v in first_last(metrics, "reward_nll"))
-    s0, s1 = (v - 24 * HALF_LOG_2PI for v in first_last(metrics, "image_nll"))
+    r0, r1 = (v - HALF_LOG_2PI for v in first_last(metrics, "reward_nll", n=1))
+    s0, s1 = (v - 24 * HALF_LOG_2PI for v in first_last(metrics, "image_nll", n=1))
     assert r1 < 0.5 * r0, (r0, r1)
     assert s1 < 0.5 * s0, (s0, s1)
     evals = read_jsonl(run / "eval.jsonl")
     learned = evals[-1]["return_mean"]
-    assert learned > 1.3 * random_return("walker_mass", "stand", 500), learned
+    assert learned > 1.3 * random_return("walker_mass", "stand", 1000), learned
 
 
 def test_peac_discriminator_beats_chance(tmp_path):
