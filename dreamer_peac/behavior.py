@@ -69,7 +69,20 @@ def imagine(wm, policy: Callable[[Tensor, int], Tuple[Tensor, Dict[str, Tensor]]
     return traj
 
 
-class ActorCritic(nn.Module):
+class SlowCritic:
+    """Mixin for behaviours with a `critic` and a `slow_critic`: the slow copy is refreshed every
+    `model.slow_critic_every` updates, at the start of the update (as DreamerV2). `self.cfg` is the
+    model config."""
+
+    def before_update(self, updates: int) -> None:
+        if updates % self.cfg.slow_critic_every == 0:
+            self.slow_critic.load_state_dict(self.critic.state_dict())
+
+    def after_update(self, updates: int) -> None:
+        pass
+
+
+class ActorCritic(SlowCritic, nn.Module):
     """DreamerV2 actor-critic over cat(feat, extras). Groups: "actor", "critic". Slow critic copied every
     `model.slow_critic_every` updates (at the start of the update, as DreamerV2)."""
 
@@ -99,13 +112,6 @@ class ActorCritic(nn.Module):
         return action, {}, state
 
     # ---- learning --------------------------------------------------------------------------------
-    def before_update(self, updates: int) -> None:
-        if updates % self.cfg.slow_critic_every == 0:
-            self.slow_critic.load_state_dict(self.critic.state_dict())
-
-    def after_update(self, updates: int) -> None:
-        pass
-
     def losses(self, wm, method, start: Dict[str, Tensor]):
         m = self.cfg
         extras = method.start_inputs(start)                                # {name: (N, dim)}, fixed

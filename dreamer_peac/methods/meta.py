@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..behavior import cat_inputs, imagine, lambda_return
+from ..behavior import SlowCritic, cat_inputs, imagine, lambda_return
 from ..nets import ScalarHead, StreamNorm, mlp, unit_normal_nll
 
 Tensor = torch.Tensor
@@ -69,7 +69,7 @@ class MetaController(nn.Module):
         return -(logp.exp() * logp).sum(-1)
 
 
-class MetaSkillBehavior(nn.Module):
+class MetaSkillBehavior(SlowCritic, nn.Module):
     """Behavior (see behavior.py) for fine-tuning a skill method. Groups: "actor" (skill actor, model.actor_lr),
     "critic" (model.critic_lr), "meta" (method.meta_lr). Submodules: actor (copied from the snapshot as
     `behavior.actor`), meta, critic, slow_critic (fresh)."""
@@ -117,13 +117,6 @@ class MetaSkillBehavior(nn.Module):
         return action, {"skill": skill}, state
 
     # ---- learning --------------------------------------------------------------------------------
-    def before_update(self, updates: int) -> None:
-        if updates % self.cfg.slow_critic_every == 0:
-            self.slow_critic.load_state_dict(self.critic.state_dict())
-
-    def after_update(self, updates: int) -> None:
-        pass
-
     def losses(self, wm, method, start: Dict[str, Tensor]):
         m = self.cfg
         reinforce = m.actor_grad == "reinforce"
