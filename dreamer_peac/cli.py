@@ -152,7 +152,8 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dreamer-peac", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="dreamer-peac", description="Cross-embodiment unsupervised RL (PEAC) on a "
+                                "DreamerV2 world model. Config overrides are key=value words.")
     sub = p.add_subparsers(dest="command", required=True)
     for phase, text in [("train", "DreamerV2 on a task's extrinsic reward"),
                         ("pretrain", "reward-free pre-training on a suite's training embodiments"),
