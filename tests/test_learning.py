@@ -48,12 +48,16 @@ def random_return(suite, task, episode_frames, episodes=3):
 
 
 def test_dreamer_learns_walker_stand_from_states(tmp_path):
-    """States, not pixels: pixels are too slow for this budget on 2 cores (issue 3 allows it)."""
+    """States, not pixels: pixels are too slow for this budget on 2 cores (issue 3 allows it).
+
+    Entropy scale 1e-3 instead of the paper's 1e-4: at 1e-4 the actor's entropy collapses to the
+    minimum std within ~10k frames and the 20k-frame eval return swung between 84 and 265 across
+    checkpoints of one run (random: ~135); at 1e-3 it was 265 / 210 / 258 at 10k / 15k / 20k frames."""
     run = tmp_path / "stand"
     assert main(["train", *COMMON, "suite=walker_mass", "task=stand", "embodiments=2", "env.eval_embodiments=2",
                  "model.obs=state", "env.episode_frames=1000", "train.frames=20000", "train.seed_frames=5000",
                  "train.batch_size=16", "train.batch_length=50", "train.log_every=5000", "train.eval_every=20000",
-                 "train.eval_episodes=2", f"run_dir={run}"]) == 0
+                 "train.eval_episodes=2", "model.actor_ent=1e-3", f"run_dir={run}"]) == 0
     metrics = read_jsonl(run / "metrics.jsonl")
     # compare the NLLs above their floor (the Normal's constant): reward 1 dim, state 24 dims (walker)
     r0, r1 = (v - HALF_LOG_2PI for v in first_last(metrics, "reward_nll", n=1))
