@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import torch
 
 from .config import ConfigError, config_from_dict
 
@@ -24,8 +23,7 @@ def load_agent(path: str, task: Optional[str] = None):
     if task is not None:
         cfg.env.task = task
     suite = envs.get_suite(cfg.env.suite)
-    if cfg.env.task not in suite.tasks:
-        raise ConfigError(f"task {cfg.env.task!r} is not a task of suite {suite.name}; choices: {list(suite.tasks)}")
+    suite.check_task(cfg.env.task)
     device = resolve_device(cfg)
     make_env = env_factory(cfg, reward_free=False)
     probe = make_env(suite.train_ids[0])

@@ -35,8 +35,7 @@ def run_protocol(overrides: Sequence[str], seeds: Sequence[int], tasks: Optional
     suite = envs.get_suite(probe.env.suite)
     tasks = list(tasks) if tasks else list(suite.tasks)
     for task in tasks:  # every check before any compute
-        if task not in suite.tasks:
-            raise ConfigError(f"task {task!r} is not a task of suite {suite.name}; choices: {list(suite.tasks)}")
+        suite.check_task(task)
     if not seeds:
         raise ConfigError("seeds= is empty; give e.g. seeds=0,1,2")
     grid = Path(root) / f"{probe.method.name}-{probe.env.suite}"

@@ -152,8 +152,7 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         suite = envs.get_suite(cfg.env.suite)
         if cfg.phase == "pretrain" and cfg.env.task not in suite.tasks:
             cfg.env.task = suite.pretrain_task  # reward-free: the task only sets the initial state
-        if cfg.env.task not in suite.tasks:
-            raise ConfigError(f"task {cfg.env.task!r} is not a task of suite {suite.name}; choices: {list(suite.tasks)}")
+        suite.check_task(cfg.env.task)
         train_ids = suite.resolve_ids(cfg.env.embodiments)
         eval_ids = suite.resolve_ids(cfg.env.eval_embodiments)
         backend = ensure_backend()
@@ -224,6 +223,18 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         last_log_frames, last_log_time = counters.frames, time.time()
         ckpt_due = False
 
+        def run_eval():
+            records = evaluate(agent, eval_env, eval_ids, t.eval_episodes, suite, counters.frames,
+                               cfg.seed, meta, device)
+            append_records(run_dir, records)
+            metrics.add({k: torch.tensor(v) for k, v in summarize(records).items()})
+
+        def save_snapshot(frame: int) -> None:
+            ckpt.save_snapshot(dict(agent=agent.state_dict(), config=to_dict(cfg), frame=frame,
+                                    suite=suite_signature(suite)), frame)
+            counters.snapshots_done.append(frame)
+            say(f"snapshot at frame {frame}: {run_dir / 'snapshots' / f'{frame}.pt'}")
+
         def save_checkpoint():
             replay.flush()  # commit the episodes that just ended (a new one starts with is_first)
             state = dict(version=CKPT_VERSION, config=to_dict(cfg), agent=agent.state_dict(),
@@ -258,18 +269,12 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
             for frame in t.snapshot_frames:
                 if counters.frames >= frame and frame not in counters.snapshots_done:
-                    ckpt.save_snapshot(dict(agent=agent.state_dict(), config=to_dict(cfg), frame=frame,
-                                            suite=suite_signature(suite)), frame)
-                    counters.snapshots_done.append(frame)
-                    say(f"snapshot at frame {frame}: {run_dir / 'snapshots' / f'{frame}.pt'}")
+                    save_snapshot(frame)
                     ckpt_due = True
 
             if t.eval_every > 0 and counters.frames // t.eval_every > counters.evals_done:
                 counters.evals_done = counters.frames // t.eval_every
-                records = evaluate(agent, eval_env, eval_ids, t.eval_episodes, suite, counters.frames,
-                                   cfg.seed, meta, device)
-                append_records(run_dir, records)
-                metrics.add({k: torch.tensor(v) for k, v in summarize(records).items()})
+                run_eval()
 
             if counters.frames - last_log_frames >= t.log_every:
                 now = time.time()
@@ -290,18 +295,12 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
         # end of run: a final evaluation, snapshot and checkpoint
         if t.eval_every > 0 and (not (run_dir / "eval.jsonl").exists() or counters.frames % t.eval_every):
-            records = evaluate(agent, eval_env, eval_ids, t.eval_episodes, suite, counters.frames,
-                               cfg.seed, meta, device)
-            append_records(run_dir, records)
-            metrics.add({k: torch.tensor(v) for k, v in summarize(records).items()})
+            run_eval()
         out = metrics.result()
         out["replay_steps"] = torch.tensor(float(len(replay)))
         logger.log(counters.frames, out)
         if cfg.phase == "pretrain" and counters.frames not in counters.snapshots_done:
-            ckpt.save_snapshot(dict(agent=agent.state_dict(), config=to_dict(cfg), frame=counters.frames,
-                                    suite=suite_signature(suite)), counters.frames)
-            counters.snapshots_done.append(counters.frames)
-            say(f"final snapshot: {run_dir / 'snapshots' / f'{counters.frames}.pt'}")
+            save_snapshot(counters.frames)
         save_checkpoint()
         progress.close()
         say(f"done: {counters.frames} frames, {counters.updates} updates; run folder {run_dir}")
