@@ -7,7 +7,8 @@ finiteness check happens before any optimiser step):
     3. imagination from every posterior state (detached) and the behaviour losses (actor, critic)
     4. if any loss is non-finite: raise NonFiniteLossError (nothing has been stepped)
     5. each loss is back-propagated into its own parameter group only (`backward(inputs=...)`), so the
-       actor's dynamics-backprop gradient never reaches the world model; clip at 100; Adam steps
+       actor's dynamics-backprop gradient never reaches the world model; clip at 100; decoupled weight
+       decay p <- (1 - wd) p (official); Adam steps
     6. running normalisers commit, the update counter advances, slow targets follow.
 Metrics stay tensors; nothing here calls .item() or .cpu().
 """
@@ -85,7 +86,8 @@ class Agent:
 
     def _adam(self, params, lr) -> torch.optim.Optimizer:
         m = self.cfg.model
-        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, weight_decay=m.weight_decay, foreach=True)
+        # no Adam L2 term: weight decay is decoupled and applied in `_step` (model.weight_decay)
+        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, foreach=True)
 
     @property
     def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
@@ -131,6 +133,7 @@ class Agent:
         if self.cfg.phase == "pretrain" and "reward" in batch:
             raise ValueError("phase=pretrain batches must not carry an env reward")
         self.behavior.before_update(self.updates)
+        self.method.prepare_update(batch, self)
         losses, metrics = self._losses(batch)
         finite = torch.stack([l.detach().float() for l in losses.values()]).isfinite().all()
         if not bool(finite):                                  # the one host sync of an update
@@ -172,11 +175,15 @@ class Agent:
             self.optims[name].zero_grad(set_to_none=True)
             self.scaler.scale(losses[name]).backward(inputs=params, retain_graph=i < len(names) - 1)
         metrics = {}
+        decay = self.cfg.model.weight_decay
         for name in names:
             params, opt = self.groups[name][0], self.optims[name]
             self.scaler.unscale_(opt)
             norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.model.grad_clip, foreach=True)
             metrics[f"grad_norm/{name}"] = norm.detach()
+            if decay:  # official order: clip, then p <- (1 - wd) p, then the Adam step (dreamer_utils.py:669-680)
+                with torch.no_grad():
+                    torch._foreach_mul_(params, 1.0 - decay)
             self.scaler.step(opt)
         self.scaler.update()
         return metrics

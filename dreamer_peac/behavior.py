@@ -94,7 +94,8 @@ class ActorCritic(SlowCritic, nn.Module):
         inp = feat_dim + sum(extra_inputs.values())
         self.act_dim = act_dim
         self.actor_entropy = actor_entropy
-        self.actor = Actor(inp, act_dim, m.head_layers, m.head_units, m.actor_init_std, m.actor_min_std)
+        self.actor = Actor(inp, act_dim, m.head_layers, m.head_units, m.actor_init_std, m.actor_min_std,
+                           m.actor_dist)
         self.critic = ScalarHead(inp, m.head_layers, m.head_units)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.return_norm = StreamNorm(m.return_norm_momentum, enabled=m.return_norm)

@@ -78,7 +78,8 @@ class ModelConfig:
     critic_lr: float = 8e-5
     opt_eps: float = 1e-5
     grad_clip: float = 100.0
-    weight_decay: float = 1e-6
+    weight_decay: float = 1e-6       # decoupled and multiplicative: p <- (1 - wd) * p on every parameter
+                                     # before each optimiser step (CEURL dreamer_utils.py:674-690)
     # behaviour in imagination
     horizon: int = 15
     lam: float = 0.95
@@ -87,6 +88,8 @@ class ModelConfig:
     actor_grad: str = "dynamics"     # "dynamics" or "reinforce"
     actor_min_std: float = 0.1
     actor_init_std: float = 2.0      # std = init_std * sigmoid(x / 2) + min_std
+    actor_dist: str = "clamped_normal"  # official: Normal with clamped straight-through samples, plain
+                                     # Normal log-prob/entropy (mastering-urlb utils.py:128); or "trunc_normal"
     return_norm: bool = False        # normalise returns by a running mean |r|
     return_norm_momentum: float = 0.95
 
@@ -112,6 +115,28 @@ class MethodConfig:
     actor_ent: Optional[float] = None  # method override of model.actor_ent (PEAC-DIAYN: 0.1)
     meta_ent: float = 1e-4           # meta-controller entropy (fine-tuning skill methods)
     meta_lr: float = 8e-5
+    r_ce_constant: bool = False      # True: R_CE = log p(e) - log q(e|.) as the paper writes it; the official
+                                     # code drops the constant log p(e) = -log N (CEURL agent/peac.py)
+    diayn_units: int = 0             # plain DIAYN discriminator width; 0 = the feature size (official:
+                                     # hidden_dim = wm.inp_size, CEURL agent/diayn.py:46)
+    diayn_finetune: str = "auto"     # plain DIAYN fine-tuning: "regress" (official regress_meta: one fixed
+                                     # skill), "meta" (the meta-controller); auto = regress under
+                                     # protocol.variant=official, meta under symmetric
+    # baselines (issue 11): ICM, RND, Plan2Explore, APT, APS, CIC, LSD (configs/method/<name>.yaml)
+    baseline_units: int = 0          # hidden width of the baselines' networks; 0 = the official width (the
+                                     # embedding size E for ICM/P2E/RND, the feature size F for APS/CIC/LSD)
+    icm_scale: float = 1.0           # r = log(1 + icm_scale * ||forward error||) (icm_dreamer.yaml:10)
+    rnd_scale: float = 1.0           # rnd_dreamer.yaml:11
+    rnd_rep_dim: int = 512           # rnd_dreamer.yaml:12
+    p2e_models: int = 5              # Plan2Explore ensemble size (plan2explore.py:13)
+    knn_k: int = 12                  # particle-entropy reward (APT, APS, CIC): k nearest neighbours
+    knn_avg: bool = True             # mean over the k distances (else the k-th only)
+    knn_rms: bool = False            # divide the distances by their running mean
+    knn_clip: float = 0.0            # r <- max(r - clip, 0)
+    knn_log: bool = True             # r <- log(1 + r)
+    lstsq_rows: int = 4096           # APS fine-tuning: replay steps for the skill regression (aps_dreamer.yaml:23)
+    cic_temp: float = 0.5            # CIC contrastive temperature (cic_dreamer.yaml:29)
+    lsd_scale: float = 1.0           # lsd.yaml:11
 
 
 # ----------------------------------------------------------------------------------------------
@@ -138,7 +163,10 @@ class EnvConfig:
 @dataclass
 class TrainConfig:
     frames: int = 2_000_010          # env frames (agent steps x action repeat)
-    seed_frames: int = 4000          # uniform random actions in [-1, 1] before learning starts
+    seed_frames: int = 4000          # frames before learning starts (no updates)
+    seed_actions: str = "auto"       # actions during the seed frames: "random" (uniform in [-1, 1]) or
+                                     # "policy"; auto = the pre-trained policy when fine-tuning (official
+                                     # dreamer_finetune.py: agent.act throughout), random otherwise
     train_every: int = 10            # frames between updates (5 agent steps)
     batch_size: int = 50
     batch_length: int = 50
@@ -164,6 +192,15 @@ class LoggerConfig:
 
 
 @dataclass
+class ProtocolConfig:
+    # "official": every method fine-tunes as its official code does (dreamer_finetune.py: which heads shape
+    #   the world model, reward normalisation, plain DIAYN's fixed regressed skill); "symmetric": every
+    #   method fine-tunes the same way (grad heads model.grad_heads, no reward normalisation, the skill
+    #   meta-controller for every skill method). README "Differences from the official code" lists both.
+    variant: str = "official"
+
+
+@dataclass
 class Config:
     phase: str = "train"             # train (extrinsic reward) | pretrain (reward-free) | finetune
     preset: str = "paper"            # model size preset: paper | small
@@ -175,6 +212,7 @@ class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
 
 
 # Keys that change the shape of a model or the meaning of the stored data. On resume they may not
@@ -182,7 +220,7 @@ class Config:
 SHAPE_KEYS = (
     "preset", "model.obs", "model.rssm", "model.encoder", "model.decoder", "model.head_layers",
     "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
-    "method.skill_units", "env.suite", "env.image_size", "env.obs_state", "phase",
+    "method.skill_units", "method.diayn_units", "env.suite", "env.image_size", "env.obs_state", "phase",
 )
 
 
@@ -256,6 +294,10 @@ def validate(cfg: Config) -> None:
         "model.actor_grad": ("dynamics", "reinforce"),
         "train.device": ("auto", "cpu", "cuda"),
         "train.precision": ("auto", "fp32", "bf16", "fp16"),
+        "train.seed_actions": ("auto", "random", "policy"),
+        "model.actor_dist": ("clamped_normal", "trunc_normal"),
+        "method.diayn_finetune": ("auto", "regress", "meta"),
+        "protocol.variant": ("official", "symmetric"),
     }
     for key, allowed in choices.items():
         value = get_key(cfg, key)

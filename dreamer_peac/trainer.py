@@ -242,8 +242,9 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
                          counters=dict(vars(counters), episodes=list(slots.episodes)))
             ckpt.save(state, counters.frames)
 
+        seed_mode = seed_action_mode(cfg)
         while counters.frames < t.frames:
-            mode = "random" if counters.frames < t.seed_frames else "explore"
+            mode = seed_mode if counters.frames < t.seed_frames else "explore"
             records, finished = collector.step(lambda o, s: agent.policy(o, s, mode))
             for slot, rec in records:
                 replay.add({k: rec[k] for k in spec}, worker=slot)
@@ -309,6 +310,16 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         return {k: float(v) for k, v in out.items() if torch.is_tensor(v) and v.ndim == 0}
     finally:
         logger.close()
+
+
+def seed_action_mode(cfg: Config) -> str:
+    """The policy mode during the seed frames (no updates yet): "explore" (the agent's own policy) when
+    train.seed_actions=policy, or auto while fine-tuning (official dreamer_finetune.py acts with the
+    pre-trained agent throughout and only holds back updates); "random" (uniform in [-1, 1]) otherwise."""
+    choice = cfg.train.seed_actions
+    if choice == "auto":
+        choice = "policy" if cfg.phase == "finetune" else "random"
+    return "explore" if choice == "policy" else "random"
 
 
 def suite_signature(suite) -> List[dict]:

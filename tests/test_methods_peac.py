@@ -21,8 +21,13 @@ def method(name, *extra, phase="pretrain"):
 def test_r_ce_known_logits():
     logits = torch.tensor([[2.0, 0.0, -1.0], [0.0, 0.0, 0.0]])
     e = torch.tensor([0, 2])
-    got = r_ce(logits, e)
     lse = math.log(math.exp(2) + 1 + math.exp(-1))
+    # official (default): -log q(e | .)
+    got = r_ce(logits, e)
+    want = torch.tensor([-(2 - lse), -math.log(1 / 3)])
+    assert torch.allclose(got, want, atol=1e-6)
+    # the paper's form: log p(e) - log q(e | .)
+    got = r_ce(logits, e, constant=True)
     want = torch.tensor([math.log(1 / 3) - (2 - lse), math.log(1 / 3) - math.log(1 / 3)])
     assert torch.allclose(got, want, atol=1e-6)
     assert got[1].item() == pytest.approx(0.0, abs=1e-6)      # uniform q = prior: no reward

@@ -101,7 +101,7 @@ def test_peac_diayn_reward_is_rce_plus_rdiayn(method):
     r, metrics = m.intrinsic_reward(traj_for(H1, N, z, e), wm=None)
     idx_t, idx_n = torch.arange(H1)[:, None], torch.arange(N)[None]
     r_diayn = s_logits.log_softmax(-1)[idx_t, idx_n, z[None]] + math.log(K)
-    r_ce = math.log(1 / N_EMB) - e_logits.log_softmax(-1)[idx_t, idx_n, e[None]]
+    r_ce = -e_logits.log_softmax(-1)[idx_t, idx_n, e[None]]      # official: no log p(e) constant
     expected = 2.0 * r_ce + 0.5 * r_diayn if method == "peac_diayn" else 0.5 * r_diayn
     assert torch.allclose(r, expected, atol=1e-5)
     assert metrics["r_ce"].item() == pytest.approx(r_ce.mean().item(), abs=1e-5)   # logged by both
@@ -131,7 +131,8 @@ def test_registry_inputs_and_replay_spec():
     assert list(d.extra_inputs().items()) == [("skill", K)]
     assert list(p.extra_inputs().items()) == [("context", N_EMB), ("skill", K)]   # actor: cat(feat, c, z)
     assert d.replay_spec == {"skill": ((K,), np.dtype(np.float32))}
-    assert p.actor_entropy == pytest.approx(0.1) and d.actor_entropy == pytest.approx(1e-4)
+    # official pre-training entropy 0.1 for both (CEURL diayn_dreamer.yaml:15, peac_diayn.yaml:16)
+    assert p.actor_entropy == pytest.approx(0.1) and d.actor_entropy == pytest.approx(0.1)
     assert make_method(cfg_for("peac_diayn", "finetune"), 8, ACT, N_EMB).actor_entropy == pytest.approx(1e-4)
     assert d.skill_net.emb_head is None and p.skill_net.emb_head.out_features == N_EMB
     assert p.skill_net.trunk[0].out_features == 32   # small preset skill_units

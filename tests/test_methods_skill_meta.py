@@ -8,6 +8,9 @@ from dreamer_peac.methods.meta import MetaController, MetaSkillBehavior
 
 from test_methods_skill import ACT, K, N_EMB, OBS, SKILL_METHODS, make_agent, make_batch
 
+# the meta-controller fine-tuning of every skill method (plain DIAYN's official default is `regress`,
+# tested in tests/test_fidelity.py)
+META = "method.diayn_finetune=meta"
 TRANSFER = {"wm.encoder", "wm.rssm", "wm.decoder", "method.skill_net", "behavior.actor"}
 
 
@@ -31,7 +34,7 @@ def snapshots():
 
 
 def finetune_agent(method, snapshots):
-    agent = make_agent(method, "finetune")
+    agent = make_agent(method, "finetune", META)
     agent.load_pretrained(snapshots[method][1])
     return agent
 
@@ -39,7 +42,7 @@ def finetune_agent(method, snapshots):
 @pytest.mark.parametrize("method", SKILL_METHODS)
 def test_load_pretrained_copies_named_modules_bit_identically(method, snapshots):
     pre, snap = snapshots[method]
-    agent = make_agent(method, "finetune")
+    agent = make_agent(method, "finetune", META)
     assert isinstance(agent.behavior, MetaSkillBehavior)
     fresh = {n: tensors(agent.nets.get_submodule(n)) for n in ("behavior.meta", "behavior.critic", "wm.reward")}
     copied = agent.load_pretrained(snap)

@@ -16,8 +16,11 @@ A method never copies the agent; it plugs into it at these points (shape symbols
 2. The imagined reward.
    `reward(traj, wm)` returns (H+1, N) rewards for an imagined trajectory. The base class dispatches on
    `cfg.phase`: in pretrain it calls `intrinsic_reward(traj, wm)` (each method's own); in finetune and
-   train it returns the world model's reward-head prediction (extrinsic). Pre-training never sees an env
-   reward: its batches have no `reward` key and the reward head is not trained.
+   train it returns the world model's reward-head prediction (extrinsic), normalised by the method's
+   running mean |r| (`self.reward_norm`) only where `finetune_reward_norm` is True and
+   protocol.variant=official (the official PEAC behaviours keep their normaliser on when fine-tuning).
+   Pre-training never sees an env reward: its batches have no `reward` key and the reward head is not
+   trained.
 
 3. Extra actor / critic inputs.
    `extra_inputs()` -> ordered `{name: dim}`, e.g. `{"context": N}` or `{"context": N, "skill": K}`. The
@@ -35,8 +38,15 @@ A method never copies the agent; it plugs into it at these points (shape symbols
 
 5. Knobs: `actor_entropy` (the actor entropy scale; PEAC-DIAYN overrides it via cfg.method.actor_ent),
    `grad_heads()` (which heads' losses reach the world model; the reward head is dropped in pretrain).
+   Class attributes: `official_finetune_heads` (the heads the official code lets shape the world model
+   when fine-tuning this method) and `finetune_reward_norm` (see 2). Both apply under
+   protocol.variant=official only; under symmetric every method uses cfg.model.grad_heads and no
+   reward normalisation in fine-tuning.
 
-6. Replacing the behaviour learner.
+6. Replacing the behaviour learner, and a hook before each update.
+   `prepare_update(batch, agent)` is called at the start of every `Agent.update` with the (device) batch,
+   before any loss; it may change the method's state from data (plain DIAYN's official fine-tuning
+   regresses its one fixed skill on the first fine-tuning batch). Default: nothing.
    `make_behavior(default_factory)` returns the `Behavior` (dreamer_peac/behavior.py) the agent uses. The
    default returns `default_factory()`, the DreamerV2 actor-critic over `extra_inputs()`. A fine-tuning
    meta-controller returns its own Behavior (it can build the skill actor with `default_factory()` and
@@ -51,6 +61,7 @@ input.
 The `post` dict handed to `wm_losses` / `aux_losses` / `intrinsic_reward` has (shapes B, T):
     feat (B,T,F)  deter (B,T,D)  stoch (B,T,S,C) one-hot  post_logits, prior_logits (B,T,S,C)
     kl (B,T) = KL(post || prior) summed over the S latents (with gradient; detach it yourself)
+    embed (B,T,E) the encoder's embedding of each observation (with gradient; ICM, Plan2Explore)
 The imagined `traj` dict has (H+1 steps, N = B*T start states):
     feat (H+1,N,F)  deter (H+1,N,D)  stoch (H+1,N,S,C)  action (H+1,N,A) (action[0] is zeros)
     extras {name: (N, dim)} (from start_inputs)  embodiment_id (N,) the start states' true ids
@@ -72,6 +83,12 @@ class Method(nn.Module):
 
     name = "base"
     pretrains = True   # False for a method that cannot pre-train (plain Dreamer has no intrinsic reward)
+    # official fine-tuning (protocol.variant=official): dreamer_finetune.py builds plain DreamerAgents for
+    # dreamer / lbs / the exploration baselines (global grad_heads [decoder, reward], reward_norm off,
+    # dreamer_finetune.yaml:58-60) and the method's own agent for PEAC and skill methods (their agent
+    # YAML: grad_heads [decoder]).
+    official_finetune_heads: Tuple[str, ...] = ("decoder", "reward")
+    finetune_reward_norm = False
 
     def __init__(self, cfg, feat_dim: int, act_dim: int, num_embodiments: int):
         super().__init__()
@@ -105,7 +122,10 @@ class Method(nn.Module):
         """(H+1, N) reward of each imagined state. Extrinsic (reward head) unless pre-training."""
         if self.phase == "pretrain":
             return self.intrinsic_reward(traj, wm)
-        return wm.predict_reward(traj["feat"]), {}
+        reward = wm.predict_reward(traj["feat"])
+        if self.phase == "finetune" and self.official and self.finetune_reward_norm:
+            reward = self.reward_norm(reward)
+        return reward, {}
 
     def intrinsic_reward(self, traj: Dict[str, Any], wm) -> Tuple[Tensor, Metrics]:
         raise NotImplementedError(f"method {self.name!r} defines no intrinsic reward")
@@ -149,11 +169,19 @@ class Method(nn.Module):
         ent = self.cfg.method.actor_ent
         return self.cfg.model.actor_ent if ent is None else ent
 
+    @property
+    def official(self) -> bool:
+        return self.cfg.protocol.variant == "official"
+
     def grad_heads(self) -> List[str]:
         """Heads whose NLL reaches the world model. The reward head exists only outside pretrain.
-        Fine-tuning uses cfg.model.grad_heads (default [decoder, reward]) for EVERY method, PEAC or
-        not (the official code drops `reward` for PEAC agents only; we keep it symmetric)."""
-        heads = list(self.cfg.model.grad_heads)
+        Fine-tuning: `official_finetune_heads` under protocol.variant=official (PEAC and skill methods:
+        [decoder]; the rest [decoder, reward]), cfg.model.grad_heads for every method under symmetric.
+        Pre-training and phase=train use cfg.model.grad_heads (without the reward head in pretrain)."""
+        if self.phase == "finetune" and self.official:
+            heads = list(self.official_finetune_heads)
+        else:
+            heads = list(self.cfg.model.grad_heads)
         if self.phase == "pretrain":
             heads = [h for h in heads if h != "reward"]
         return heads
@@ -162,6 +190,9 @@ class Method(nn.Module):
     def make_behavior(self, default_factory: Callable[[], nn.Module]) -> nn.Module:
         """The behaviour learner (see dreamer_peac/behavior.py `Behavior`). Override to replace it."""
         return default_factory()
+
+    def prepare_update(self, batch: Dict[str, Tensor], agent) -> None:
+        """Called at the start of every update with the batch (see 6)."""
 
     def after_update(self, updates: int) -> None:
         """Called after the optimiser steps of an update (e.g. slow targets of a method)."""

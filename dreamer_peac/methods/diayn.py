@@ -19,19 +19,24 @@ Pre-training (phase=pretrain)
         (feat[:, t], skill[:, t-1]) for t >= 1 where not is_first[:, t],
     which is the same pairing the imagined reward uses (feat[t], t >= 1, came from actions chosen under z).
 
-    Plain DIAYN uses the same trunk width as PEAC-DIAYN (method.skill_units) so the two differ only in the
-    embodiment head, the context input and R_CE. (mastering-urlb / CEURL's plain DIAYN uses hidden = F;
-    we keep the widths equal for a fair comparison.)
+    Plain DIAYN's trunk width is the feature size F (method.diayn_units=0, official: hidden_dim =
+    wm.inp_size, CEURL agent/diayn.py:46); PEAC-DIAYN and DIAYN-Context use method.skill_units (50).
 
 Fine-tuning (phase=finetune, also phase=train)
     copied from the snapshot: wm.encoder, wm.rssm, wm.decoder, method.skill_net (then FROZEN: no gradient,
-    no optimiser) and behavior.actor (the skill actor). A fresh meta-controller pi(z | feat [, c]) picks a
-    skill at every step (methods/meta.py `MetaSkillBehavior`, hooked in through `make_behavior`); the
-    reward is the world model's extrinsic reward head (base class), reward normalisation is off.
-    Plain DIAYN has no embodiment head, so its meta-controller sees the feature only (embodiment-agnostic,
-    as Choreographer's); PEAC-DIAYN / DIAYN-Context feed it the context c as well. Everything else
-    (networks, losses, learning rates, entropy) is identical. The official CEURL plain DIAYN instead picks
-    ONE fixed skill by regression (`regress_meta`); we fine-tune every skill method the same way.
+    no optimiser) and behavior.actor (the skill actor). The reward is the world model's extrinsic reward
+    head (base class), reward normalisation is off, the world model is shaped by [decoder] only under
+    protocol.variant=official (configs/agent/diayn_dreamer.yaml:7). Two ways to choose skills:
+    * meta (PEAC-DIAYN and DIAYN-Context always; plain DIAYN under protocol.variant=symmetric or
+      method.diayn_finetune=meta): a fresh meta-controller pi(z | feat [, c]) picks a skill at every step
+      (methods/meta.py `MetaSkillBehavior`, hooked in through `make_behavior`). Plain DIAYN has no
+      embodiment head, so its meta-controller sees the feature only.
+    * regress (plain DIAYN's official default, CEURL agent/diayn.py:113-151 `regress_meta`): during the seed
+      frames skills are drawn as in pre-training; on the first update ONE skill is fixed for the rest of
+      the run,
+          z* = argmax_k mean_b( sum_t r[b,t] * sum_t log pi(a[b,t] | feat[b,t], z_k) )
+      over a replay batch (a[b,t] is the stored action that led to obs t, paired with feat t as the
+      official code pairs them), and the actor-critic fine-tunes with z* as its fixed skill input.
     Skill-actor entropy in fine-tuning: model.actor_ent (1e-4), NOT the pre-training method.actor_ent
     (PEAC-DIAYN's 0.1), as the official `finetune_mode` resets it (the official executor loss then drops
     the entropy term altogether; we keep DreamerV2's 1e-4 like every other fine-tuned actor here).
@@ -79,6 +84,23 @@ def resample_skills(skill: Tensor, count: Tensor, is_first: Tensor, every: int):
     return skill, count
 
 
+@torch.no_grad()
+def regress_skill(agent, batch: Dict[str, Tensor], num_skills: int) -> Tensor:
+    """Official `regress_meta` (CEURL agent/diayn.py:113-151): the skill whose actor best explains the
+    batch's actions, weighted by the episode-window return.
+        score_k = mean_b( sum_t r[b,t] * sum_t log pi(a[b,t] | cat(feat[b,t], z_k)) ),  z* = onehot(argmax_k)
+    batch: reward (B,T), action (B,T,A) and the observations; -> z* (K,) float32."""
+    feat = agent.observe(batch)["feat"]                                      # (B,T,F)
+    ret = batch["reward"].float().sum(1)                                     # (B,)
+    action = batch["action"].float()
+    scores = []
+    for k in range(num_skills):
+        z = F.one_hot(torch.full(feat.shape[:-1], k, device=feat.device), num_skills).float()
+        logp = agent.behavior.actor(torch.cat([feat, z], -1)).log_prob(action).sum(1)   # (B,)
+        scores.append((ret * logp).mean())
+    return F.one_hot(torch.stack(scores).argmax(), num_skills).float()
+
+
 class SkillNet(nn.Module):
     """Shared trunk F -> U -> U (ReLU) with a skill head U -> K and (if num_embodiments) an embodiment head
     U -> N (PEAC-DIAYN's q(z, e | feat), official code facts). forward(feat) -> (skill logits, emb logits|None)."""
@@ -100,6 +122,7 @@ class DIAYN(Method):
     name = "diayn"
     uses_context = False     # PEAC-DIAYN / DIAYN-Context: embodiment head + context input
     use_r_ce = False         # PEAC-DIAYN only: R_CE in the reward
+    official_finetune_heads = ("decoder",)
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
@@ -107,9 +130,16 @@ class DIAYN(Method):
         self.num_skills = mc.num_skills
         self.skill_every = mc.skill_every
         self.finetuning = self.phase != "pretrain"
-        self.skill_net = SkillNet(feat_dim, mc.skill_units, mc.num_skills,
-                                  num_embodiments if self.uses_context else 0)
+        units = mc.skill_units if self.uses_context else (mc.diayn_units or feat_dim)
+        self.skill_net = SkillNet(feat_dim, units, mc.num_skills, num_embodiments if self.uses_context else 0)
         self.reward_norm = StreamNorm(mc.reward_norm_momentum, enabled=mc.reward_norm)
+        mode = mc.diayn_finetune
+        if mode == "auto":
+            mode = "regress" if self.official else "meta"
+        self.regress = self.finetuning and not self.uses_context and mode == "regress"
+        # the regressed skill z* (K,) and whether it is set; buffers, so checkpoints keep them
+        self.register_buffer("solved_skill", torch.zeros(mc.num_skills))
+        self.register_buffer("solved", torch.zeros((), dtype=torch.bool))
 
     # ---- context hooks (PEAC-DIAYN overrides) --------------------------------------------------
     def context_dims(self) -> Dict[str, int]:
@@ -173,8 +203,11 @@ class DIAYN(Method):
 
     def start_inputs(self, start):
         extras = {**super().start_inputs(start), **self.context_inputs(start["feat"])}
-        if not self.finetuning:     # fine-tuning: the meta-controller picks the skill at every step
-            extras["skill"] = random_skills(start["feat"].shape[0], self.num_skills, start["feat"].device)
+        n, device = start["feat"].shape[0], start["feat"].device
+        if self.regress:            # the one regressed skill z* for every start state
+            extras["skill"] = self.solved_skill.expand(n, self.num_skills)
+        elif not self.finetuning:   # meta fine-tuning: the meta-controller picks the skill at every step
+            extras["skill"] = random_skills(n, self.num_skills, device)
         return extras
 
     def init_policy_state(self, batch_size, device):
@@ -185,12 +218,14 @@ class DIAYN(Method):
     def policy_inputs(self, feat, obs, state, mode):
         extras, out, state = super().policy_inputs(feat, obs, state, mode)
         extras = {**extras, **self.context_inputs(feat)}                     # recomputed every step
-        if self.finetuning:
+        if self.finetuning and not self.regress:
             return extras, out, state
         if state is None:
             state = self.init_policy_state(feat.shape[0], feat.device)
         skill, count = resample_skills(state["skill"], state["count"], obs["is_first"].to(feat.device),
                                        self.skill_every)
+        if self.regress:            # z* once regressed (no host sync: torch.where on the flag)
+            skill = torch.where(self.solved, self.solved_skill.expand_as(skill), skill)
         state = {**state, "skill": skill, "count": count}
         return {**extras, "skill": skill}, {**out, "skill": skill}, state
 
@@ -213,8 +248,16 @@ class DIAYN(Method):
         return super().actor_entropy
 
     # ---- 6. behaviour ---------------------------------------------------------------------------
+    def prepare_update(self, batch, agent) -> None:
+        if not self.regress or getattr(self, "_solved_seen", False):
+            return                  # one host sync per run at most (not per update)
+        if not bool(self.solved):
+            self.solved_skill.copy_(regress_skill(agent, batch, self.num_skills))
+            self.solved.fill_(True)
+        self._solved_seen = True
+
     def make_behavior(self, default_factory):
-        if not self.finetuning:
+        if not self.finetuning or self.regress:
             return default_factory()
         from .meta import MetaSkillBehavior
         return MetaSkillBehavior(self.cfg, self.feat_dim, self.num_skills, self.context_dims(),

@@ -2,8 +2,12 @@
 
     target_t = KL(post_t || prior_t) summed over the S latents (detached), from the world-model pass
     head: MLP(F [+ N context] -> 4 x 400 -> 1), unit-variance Normal NLL, own Adam (lr model.wm_lr),
-          inputs detached (it never shapes the world model)
-    intrinsic reward(feat_t) = head(feat_t [, c]), normalised by a running mean |r| (method.reward_norm)
+          its regression loss takes DETACHED inputs (it never shapes the world model)
+    intrinsic reward(feat_t) = head(feat_t [, c_t]), normalised by a running mean |r| (method.reward_norm).
+          On imagined features it is NOT detached: under dynamics backprop its gradient reaches the actor
+          through feat_t (official CEURL agent/lbs.py, agent/peac_lbs.py:67-69). With a context (PEAC-LBS,
+          LBS-Context) c_t = softmax(disc(feat_t)) is recomputed at every imagined step, also with gradient
+          (peac_lbs.py:67); the actor and critic keep the start-state context.
 """
 from __future__ import annotations
 
@@ -23,12 +27,12 @@ class LBS(Method):
         self.lbs = ScalarHead(feat_dim + ctx, cfg.model.head_layers, cfg.model.head_units)
         self.reward_norm = StreamNorm(cfg.method.reward_norm_momentum, enabled=cfg.method.reward_norm)
 
-    def _lbs_input(self, feat: torch.Tensor, context=None) -> torch.Tensor:
-        feat = feat.detach()
+    def _lbs_input(self, feat: torch.Tensor) -> torch.Tensor:
+        """cat(feat, softmax(disc(feat))) (..., F [+ N]), differentiable in feat; detach outside if needed."""
         if not self.head_takes_context:
             return feat
-        context = self.context(feat) if context is None else context
-        return torch.cat([feat, context.to(feat.dtype).expand(*feat.shape[:-1], context.shape[-1])], -1)
+        context = self.disc(feat).float().softmax(-1).to(feat.dtype)
+        return torch.cat([feat, context], -1)
 
     def aux_groups(self):
         return {**super().aux_groups(), "lbs": (["lbs"], self.cfg.model.wm_lr)}
@@ -36,15 +40,14 @@ class LBS(Method):
     def aux_losses(self, post, batch):
         losses, metrics = super().aux_losses(post, batch)
         target = post["kl"].detach().float()                               # (B,T)
-        pred = self.lbs(self._lbs_input(post["feat"])).float()             # (B,T)
+        pred = self.lbs(self._lbs_input(post["feat"].detach()).detach()).float()   # (B,T)
         losses["lbs"] = self.cfg.method.lbs_scale * unit_normal_nll(pred, target, 0).mean()
         metrics["lbs_target"] = target.mean()
         return losses, metrics
 
     def lbs_reward(self, traj) -> torch.Tensor:
-        """(H+1, N) predicted surprise of each imagined state (context fixed at the start)."""
-        context = traj["extras"].get("context")
-        return self.lbs(self._lbs_input(traj["feat"], context)).float()
+        """(H+1, N) predicted surprise of each imagined state, with gradient w.r.t. traj["feat"]."""
+        return self.lbs(self._lbs_input(traj["feat"])).float()
 
     def intrinsic_reward(self, traj, wm):
         r = self.lbs_reward(traj)

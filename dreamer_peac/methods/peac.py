@@ -2,9 +2,11 @@
 
     q(e | feat) = softmax(disc(feat)),  disc: MLP F -> units -> units -> N (ReLU)
     world-model loss += disc_scale * CE(disc(feat_post), e_true)   (not detached: shapes the representation)
-    R_CE(feat_t) = log p(e) - log q(e | feat_t) = log(1/N) - log_softmax(disc(feat_t))[e]
-        with e the TRUE id of the imagined trajectory's start state (uniform prior p(e) = 1/N; the
-        official code drops the constant log p(e), we keep it as the paper writes it).
+    R_CE(feat_t) = - log q(e | feat_t) = - log_softmax(disc(feat_t))[e]               (official, default)
+                 = log p(e) - log q(e | feat_t), p(e) = 1/N   (the paper's form: method.r_ce_constant=true)
+        with e the TRUE id of the imagined trajectory's start state. The official code drops the constant
+        (CEURL agent/peac_lbs.py:71-84); since the reward is then normalised by a running mean |r|, the
+        constant changes the reward's scale against the entropy bonus, so it is not a no-op.
     context c = softmax(disc(feat)) (detached): an extra actor/critic input. Fixed at the start state in
         imagination; recomputed at every step when acting.
 """
@@ -22,12 +24,14 @@ from .base import Method
 Tensor = torch.Tensor
 
 
-def r_ce(logits: Tensor, embodiment_id: Tensor) -> Tensor:
-    """logits (..., N), embodiment_id broadcastable to (...) -> log(1/N) - log_softmax(logits)[e]."""
+def r_ce(logits: Tensor, embodiment_id: Tensor, constant: bool = False) -> Tensor:
+    """logits (..., N), embodiment_id broadcastable to (...) -> -log_softmax(logits)[e] (+ log(1/N) if
+    `constant`)."""
     n = logits.shape[-1]
     logp = logits.float().log_softmax(-1)
     e = embodiment_id.expand(logp.shape[:-1]).long()
-    return -math.log(n) - logp.gather(-1, e[..., None]).squeeze(-1)
+    out = -logp.gather(-1, e[..., None]).squeeze(-1)
+    return out - math.log(n) if constant else out
 
 
 def confusion(logits: Tensor, labels: Tensor, n: int) -> Tensor:
@@ -39,7 +43,12 @@ def confusion(logits: Tensor, labels: Tensor, n: int) -> Tensor:
 
 
 class ContextMixin(Method):
-    """The discriminator, its CE loss and the context input; shared by PEAC, PEAC-LBS, LBS-Context."""
+    """The discriminator, its CE loss and the context input; shared by PEAC, PEAC-LBS, LBS-Context.
+    Official fine-tuning (CEURL configs/agent/peac_lbs.yaml:7,13): grad_heads [decoder], and the context
+    behaviour's reward normaliser (momentum 0.95) stays on for the extrinsic reward."""
+
+    official_finetune_heads = ("decoder",)
+    finetune_reward_norm = True
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
@@ -79,7 +88,7 @@ class ContextMixin(Method):
     def cross_embodiment_reward(self, traj) -> Tensor:
         """R_CE of each imagined state (H+1, N), e = the start state's true id."""
         logits = self.disc(traj["feat"])                                # (H+1, N, n)
-        return r_ce(logits, traj["embodiment_id"][None])
+        return r_ce(logits, traj["embodiment_id"][None], self.cfg.method.r_ce_constant)
 
 
 class PEAC(ContextMixin):

@@ -8,8 +8,8 @@ PEAC-DIAYN
     context c = softmax(embodiment head(feat)) (detached): actor/critic input cat(feat, c, z); fixed at the
     start state in imagination, recomputed at every step when acting.
     reward = ce_scale * R_CE + diayn_scale * R_DIAYN, normalised by a running mean |r| (momentum 0.95):
-        R_CE    = log(1/N) - log_softmax(emb head(feat_t))[e]   (e = the start state's TRUE id; the
-                  official code drops the constant log(1/N), methods/peac.py keeps it as the paper writes it)
+        R_CE    = - log_softmax(emb head(feat_t))[e]   (e = the start state's TRUE id; + log(1/N) with
+                  method.r_ce_constant=true, the paper's form; see methods/peac.py)
         R_DIAYN = log_softmax(skill head(feat_t))[z] - log(1/K)
     actor entropy 0.1 in pre-training (configs/method/peac_diayn.yaml).
     Fine-tuning: the embodiment-aware meta-controller pi(z | feat, c) (methods/meta.py); see diayn.py.
@@ -52,7 +52,7 @@ class PEACDIAYN(DIAYN):
         return ce, metrics
 
     def extra_reward(self, emb_logits, traj):
-        rce = r_ce(emb_logits, traj["embodiment_id"][None])                  # (H+1,N)
+        rce = r_ce(emb_logits, traj["embodiment_id"][None], self.cfg.method.r_ce_constant)   # (H+1,N)
         metrics = {"r_ce": rce.detach().mean()}
         if not self.use_r_ce:
             return None, metrics

@@ -1,7 +1,9 @@
 """PEAC-LBS and the LBS-Context ablation.
 
-PEAC-LBS:    reward = norm(lbs(feat, c) + beta * R_CE), the LBS head also takes the context c;
-             discriminator CE in the world-model loss; actor/critic take cat(feat, c).
+PEAC-LBS:    reward_t = norm(lbs(feat_t, c_t) + beta * R_CE(feat_t)), c_t = softmax(disc(feat_t)) recomputed at
+             every imagined step inside the LBS term (official peac_lbs.py:67), both terms differentiable
+             in feat_t (dynamics backprop reaches the actor); discriminator CE in the world-model loss;
+             actor/critic take cat(feat, c_0) with the start-state context c_0.
 LBS-Context: the same networks and inputs (discriminator, context), but reward = norm(lbs(feat, c)),
              without R_CE.
 """

@@ -1,6 +1,6 @@
 """Pure-torch building blocks of the world model and the actor-critic (no env, no I/O)."""
 from .decoder import ConvDecoder, MLPDecoder
-from .dists import TruncNormal, categorical_kl, kl_balanced, onehot_st_sample, unit_normal_nll
+from .dists import ClampedNormal, TruncNormal, categorical_kl, kl_balanced, onehot_st_sample, unit_normal_nll
 from .encoder import ConvEncoder, MLPEncoder, preprocess_image
 from .heads import Actor, Discriminator, ScalarHead, mlp
 from .rssm import RSSM, LayerNormGRUCell

@@ -50,8 +50,43 @@ def kl_balanced(post_logits: Tensor, prior_logits: Tensor, balance: float, free:
     return loss, kl_lhs
 
 
+class ClampedNormal:
+    """The official actor distribution (model.actor_dist=clamped_normal, the default).
+
+    mastering-urlb utils.py:128 `TruncatedNormal` (used by CEURL DMC_image/agent/dreamer_utils.py:601) is
+    despite its name a plain Normal(loc, scale) whose SAMPLE is clamped to [-1 + 1e-6, 1 - 1e-6] with a
+    straight-through gradient:
+        a = clamp(loc + scale * eps) + (x - sg(x)),  x = loc + scale * eps,  eps ~ N(0, 1)
+    log_prob and entropy are those of the untruncated Normal (summed over the action dim):
+        H = sum_a 0.5 * log(2 pi e) + log(scale_a)
+    so the entropy bonus pulls on sigma with d H / d log sigma = 1 per dim, however wide sigma is.
+    The eval action is the mean `loc` (dreamer.py:49 `actor.mean`).
+    """
+
+    def __init__(self, loc: Tensor, scale: Tensor, low: float = -1.0, high: float = 1.0):
+        self.loc, self.scale, self.low, self.high = loc, scale, low, high
+
+    def rsample(self) -> Tensor:
+        eps = 1e-6
+        x = self.loc + self.scale * torch.randn_like(self.loc)
+        clipped = x.clamp(self.low + eps, self.high - eps)
+        return x + (clipped - x).detach()
+
+    def mode(self) -> Tensor:
+        return self.loc
+
+    def log_prob(self, x: Tensor) -> Tensor:
+        """Summed over the action dim -> (...)."""
+        z = (x - self.loc) / self.scale
+        return (-0.5 * z * z - self.scale.log() - _LOG_SQRT_2PI).sum(-1)
+
+    def entropy(self) -> Tensor:
+        """Summed over the action dim -> (...)."""
+        return (_LOG_SQRT_2PI + 0.5 + self.scale.log()).sum(-1)
+
+
 class TruncNormal:
-    """Normal(loc, scale) truncated to [-1, 1] with reparameterised samples (inverse-CDF method).
+    """model.actor_dist=trunc_normal (an option, not the official behaviour). Normal(loc, scale) truncated to [-1, 1] with reparameterised samples (inverse-CDF method).
 
     DreamerV2's actor: loc = tanh(x_mean), scale = 2 * sigmoid(x_std / 2) + min_std. Samples are clipped
     to [-1 + 1e-6, 1 - 1e-6] with a straight-through gradient (as DreamerV2's SafeTruncatedNormal).

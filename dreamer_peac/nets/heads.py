@@ -6,7 +6,9 @@ from typing import Type
 import torch
 from torch import nn
 
-from .dists import TruncNormal
+from .dists import ClampedNormal, TruncNormal
+
+ACTOR_DISTS = {"clamped_normal": ClampedNormal, "trunc_normal": TruncNormal}
 
 
 def mlp(inp: int, out: int, layers: int, units: int, act: Type[nn.Module] = nn.ELU) -> nn.Sequential:
@@ -31,17 +33,23 @@ class ScalarHead(nn.Module):
 
 
 class Actor(nn.Module):
-    """DreamerV2 actor: MLP(inp -> 2A), truncated normal with tanh mean, std = init*sigmoid(s/2) + min."""
+    """DreamerV2 actor: MLP(inp -> 2A) -> loc = tanh(mean), std = init*sigmoid(s/2) + min, as the official
+    `trunc_normal` head (CEURL dreamer_utils.py:601-605 with init_std 0 inside the sigmoid: 2*sigmoid(s/2)+0.1).
+    dist: "clamped_normal" (official: a Normal with clamped straight-through samples) or "trunc_normal"
+    (a true truncated normal, an option)."""
 
     def __init__(self, inp: int, act_dim: int, layers: int, units: int, init_std: float = 2.0,
-                 min_std: float = 0.1):
+                 min_std: float = 0.1, dist: str = "clamped_normal"):
         super().__init__()
+        if dist not in ACTOR_DISTS:
+            raise ValueError(f"actor dist {dist!r} is not one of {sorted(ACTOR_DISTS)}")
         self.net = mlp(inp, 2 * act_dim, layers, units)
         self.init_std, self.min_std = init_std, min_std
+        self.dist_cls = ACTOR_DISTS[dist]
 
-    def forward(self, x: torch.Tensor) -> TruncNormal:
+    def forward(self, x: torch.Tensor):
         mean, std = self.net(x).float().chunk(2, -1)
-        return TruncNormal(torch.tanh(mean), self.init_std * torch.sigmoid(std / 2) + self.min_std)
+        return self.dist_cls(torch.tanh(mean), self.init_std * torch.sigmoid(std / 2) + self.min_std)
 
 
 class Discriminator(nn.Module):
