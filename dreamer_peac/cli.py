@@ -7,21 +7,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import List, Optional, Sequence
 
 from .config import ConfigError
+from .phases import PHASE_DEFAULTS, finetune_base, pick, resolve_snapshot_path
 
 ALIASES = {"suite": "env.suite", "task": "env.task", "embodiments": "env.embodiments", "frames": "train.frames"}
-
-# Phase defaults, applied before the user's overrides.
-PHASE_DEFAULTS = {
-    "train": ["phase=train"],
-    # reward-free: no evaluation during pre-training (as in the official code)
-    "pretrain": ["phase=pretrain", "train.eval_every=0"],
-    # 100k frames of fine-tuning, evaluated every 10k frames; no snapshots
-    "finetune": ["phase=finetune", "train.frames=100010", "train.eval_every=10000", "train.snapshot_frames=[]"],
-}
 
 
 def expand_aliases(words: Sequence[str]) -> List[str]:
@@ -30,18 +21,6 @@ def expand_aliases(words: Sequence[str]) -> List[str]:
         key, sep, value = w.partition("=")
         out.append(f"{ALIASES.get(key, key)}{sep}{value}" if sep else w)
     return out
-
-
-def _split(words: Sequence[str], keys: Sequence[str]):
-    """Pull `key=value` words for non-config keys (e.g. seeds=0,1,2) out of the overrides."""
-    picked, rest = {}, []
-    for w in words:
-        key, sep, value = w.partition("=")
-        if sep and key in keys:
-            picked[key] = value
-        else:
-            rest.append(w)
-    return picked, rest
 
 
 def cmd_run(phase: str, args) -> int:
@@ -58,55 +37,49 @@ def cmd_run(phase: str, args) -> int:
     return 0
 
 
-def finetune_base(overrides: List[str], resuming: bool):
-    """Fine-tuning starts from the snapshot's own config (model, method, suite), then the overrides."""
-    from .checkpoint import load_snapshot
-    from .config import config_from_dict, load_config
-    from .methods import METHODS
-
-    picked, _ = _split(overrides, ["snapshot"])
-    if resuming and "snapshot" not in picked:
-        return None, overrides
-    if "snapshot" not in picked:
-        raise ConfigError("finetune needs snapshot=PATH (e.g. runs/pretrain-.../snapshots/2000000)")
-    path = resolve_snapshot_path(picked["snapshot"])
-    snap = load_snapshot(path)
-    base = config_from_dict(snap["config"])
-    base.run_dir = ""
-    # the overrides must not name another method: a snapshot holds one method's modules
-    probe = load_config(overrides, base=base)
-    if probe.method.name != base.method.name:
-        raise ConfigError(f"the snapshot was pre-trained with method {base.method.name!r}; "
-                          f"it cannot be fine-tuned as {probe.method.name!r}")
-    if probe.method.name not in METHODS:
-        raise ConfigError(f"unknown method {probe.method.name!r}; choices: {sorted(METHODS)}")
-    overrides = [o for o in overrides if not o.startswith("snapshot=")] + [f"snapshot={path}"]
-    return base, overrides
+def grid_words(words: Sequence[str], list_keys: Sequence[str]):
+    """Split a grid command's words: comma lists (seeds=0,1,2), `finetune.KEY=VALUE` words (the
+    fine-tuning runs only, e.g. finetune.train.frames=50000) and the config overrides for every run.
+    Returns (lists: {key: [values]}, finetune overrides, overrides)."""
+    picked, rest = pick(expand_aliases(words), list_keys)
+    lists = {k: [v for v in value.split(",") if v != ""] for k, value in picked.items()}
+    ft = expand_aliases([w[len("finetune."):] for w in rest if w.startswith("finetune.")])
+    rest = [w for w in rest if not w.startswith("finetune.")]
+    return lists, ft, rest
 
 
-def resolve_snapshot_path(p: str) -> str:
-    """Accept RUN/snapshots/2000000 as well as RUN/snapshots/2000000.pt."""
-    path = Path(p)
-    if not path.exists() and path.with_suffix(".pt").exists():
-        path = path.with_suffix(".pt")
-    return str(path)
+def int_list(key: str, values: Sequence[str]) -> List[int]:
+    try:
+        return [int(v) for v in values]
+    except ValueError:
+        raise ConfigError(f"{key}= takes comma-separated integers (e.g. {key}=0,1,2); got {','.join(values)}") from None
 
 
 def cmd_protocol(args) -> int:
     from .protocol import run_protocol
 
-    picked, rest = _split(expand_aliases(args.overrides), ["seeds", "tasks"])
-    seeds = [int(s) for s in picked.get("seeds", "0").split(",") if s != ""]
-    tasks = picked["tasks"].split(",") if "tasks" in picked else None
-    # `finetune.KEY=VALUE` applies to the fine-tuning runs only (e.g. finetune.train.frames=50000)
-    ft = expand_aliases([w[len("finetune."):] for w in rest if w.startswith("finetune.")])
-    rest = [w for w in rest if not w.startswith("finetune.")]
-    run_protocol(rest, seeds=seeds, tasks=tasks, root=args.root, finetune_overrides=ft)
+    lists, ft, rest = grid_words(args.overrides, ["seeds", "tasks"])
+    run_protocol(rest, seeds=int_list("seeds", lists.get("seeds", ["0"])), tasks=lists.get("tasks"),
+                 root=args.root, finetune_overrides=ft)
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import SweepOptions, run_sweep
+
+    lists, ft, rest = grid_words(args.overrides, ["methods", "suites", "seeds", "tasks"])
+    for key in ("methods", "suites"):
+        if not lists.get(key):
+            raise ConfigError(f"sweep needs {key}=a,b (e.g. methods=peac_lbs,lbs suites=walker_mass)")
+    opts = SweepOptions(root=args.root, address=args.address, gpus_per_run=args.gpus_per_run,
+                        cpus_per_run=args.cpus_per_run, retries=args.retries, dry_run=args.dry_run,
+                        refresh_s=args.refresh, report=not args.no_report)
+    return run_sweep(lists["methods"], lists["suites"], int_list("seeds", lists.get("seeds", ["0"])),
+                     tasks=lists.get("tasks"), overrides=rest, finetune_overrides=ft, opts=opts)
+
+
 def cmd_eval(args) -> int:
-    from .analysis_eval import eval_snapshot
+    from .analysis.snapshot_eval import eval_snapshot
 
     eval_snapshot(resolve_snapshot_path(args.snapshot), embodiments=args.embodiments, episodes=args.episodes,
                   out_dir=args.out, task=args.task)
@@ -114,9 +87,9 @@ def cmd_eval(args) -> int:
 
 
 def cmd_tsne(args) -> int:
-    from .analysis_eval import tsne_snapshot
+    from .analysis.snapshot_eval import tsne_snapshot
 
-    picked, rest = _split(args.overrides, ["snapshot", "embodiments", "episodes", "out", "deter_only",
+    picked, rest = pick(args.overrides, ["snapshot", "embodiments", "episodes", "out", "deter_only",
                                            "max_steps", "perplexity"])
     if rest:
         raise ConfigError(f"tsne takes snapshot=, embodiments=, episodes=, out=, deter_only=, max_steps=, "
@@ -165,6 +138,21 @@ def build_parser() -> argparse.ArgumentParser:
                                          "tasks=a,b; finetune.KEY=VALUE for the fine-tuning runs only)")
     sp.add_argument("overrides", nargs="*")
     sp.add_argument("--root", default="runs/protocol", help="folder for the grid's runs")
+    sp = sub.add_parser("sweep", help="the grid methods x suites x seeds (then every task) on Ray, then the "
+                                      "report (methods=a,b suites=x,y seeds=0,1,2; tasks=, finetune.KEY=VALUE "
+                                      "and config overrides as for protocol)")
+    sp.add_argument("overrides", nargs="*")
+    sp.add_argument("--root", default="runs/sweep", help="the sweep folder (runs, sweep.csv, report/)")
+    sp.add_argument("--address", default=None, help="an existing Ray cluster, HOST:PORT (default: $RAY_ADDRESS, "
+                                                     "else a local Ray on this machine)")
+    sp.add_argument("--gpus-per-run", type=float, default=0.0, help="GPUs each run asks for (0.5 packs two "
+                                                                     "runs on one GPU); default 0: CPU runs")
+    sp.add_argument("--cpus-per-run", type=float, default=1.0, help="CPUs each run asks for; also its torch "
+                                                                     "threads unless train.threads is given")
+    sp.add_argument("--retries", type=int, default=3, help="retries of a run whose worker died (default 3)")
+    sp.add_argument("--refresh", type=float, default=10.0, help="seconds between table refreshes")
+    sp.add_argument("--dry-run", action="store_true", help="print the graph (runs, dependencies, resources)")
+    sp.add_argument("--no-report", action="store_true", help="skip the report at the end")
     sp = sub.add_parser("eval", help="evaluate a snapshot or checkpoint on chosen embodiments")
     sp.add_argument("--snapshot", required=True)
     sp.add_argument("--embodiments", default="all", help="train | unseen | all | ids like 0,3")
@@ -189,6 +177,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     handlers = {"train": lambda: cmd_run("train", args), "pretrain": lambda: cmd_run("pretrain", args),
                 "finetune": lambda: cmd_run("finetune", args), "protocol": lambda: cmd_protocol(args),
+                "sweep": lambda: cmd_sweep(args),
                 "eval": lambda: cmd_eval(args), "tsne": lambda: cmd_tsne(args),
                 "env-demo": lambda: cmd_env_demo(args), "demo": lambda: cmd_demo(args)}
     return _guard(handlers[args.command])

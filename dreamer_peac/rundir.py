@@ -1,5 +1,8 @@
 """Run folders: naming, fresh start or resume, and the config that a resumed run may change.
 
+Nothing is written before the config has been checked against the suites and methods
+(`check_run`): a bad suite, task, embodiment selection, method or snapshot leaves no folder behind.
+
 "Run the same command again" resumes: when the run folder already holds a checkpoint, the saved
 config is the base and this command's overrides are applied on top of it. Keys that change a
 model's shape (config.SHAPE_KEYS) are refused; other changes are applied with a printed notice.
@@ -24,6 +27,30 @@ def default_run_name(cfg: Config) -> str:
     if cfg.phase == "finetune":
         name += f"-from{Path(cfg.snapshot).stem}"
     return name
+
+
+def check_run(cfg: Config, resuming: bool = False) -> None:
+    """Every check that needs no compute: suite, task (pre-training picks its own), embodiment
+    selections, method, and that a fine-tuning snapshot file exists (not on resume: the checkpoint
+    holds everything then). Raises ConfigError naming the fix."""
+    import envs
+
+    from .methods import METHODS
+
+    try:
+        suite = envs.get_suite(cfg.env.suite)
+        if cfg.phase != "pretrain":
+            suite.check_task(cfg.env.task)
+        suite.resolve_ids(cfg.env.embodiments)
+        suite.resolve_ids(cfg.env.eval_embodiments)
+    except ConfigError:
+        raise
+    except ValueError as exc:  # the registry's errors name the valid choices
+        raise ConfigError(str(exc)) from None
+    if cfg.method.name not in METHODS:
+        raise ConfigError(f"unknown method {cfg.method.name!r}; choices: {sorted(METHODS)}")
+    if cfg.phase == "finetune" and not resuming and not Path(cfg.snapshot).is_file():
+        raise ConfigError(f"snapshot={cfg.snapshot}: no such file (give RUN/snapshots/FRAMES or its .pt path)")
 
 
 def has_checkpoint(run_dir: Path) -> bool:
@@ -54,6 +81,7 @@ def prepare_run(overrides: Sequence[str], defaults: Sequence[str] = (), base: Op
         old = load_saved_config(saved_path)
         cfg = load_config(layers, base=old)
         cfg.run_dir = str(run_dir)
+        check_run(cfg, resuming=True)
         changed = [k for k in diff_keys(old, cfg) if k != "run_dir"]
         refused = [k for k in changed if is_shape_key(k)]
         if refused:
@@ -70,6 +98,7 @@ def prepare_run(overrides: Sequence[str], defaults: Sequence[str] = (), base: Op
         raise ConfigError(f"--resume {run_dir}: the folder has no checkpoint to resume from")
     cfg = fresh
     cfg.run_dir = str(run_dir)
+    check_run(cfg)  # before anything is written
     run_dir.mkdir(parents=True, exist_ok=True)
     # a folder without a checkpoint holds nothing to resume: its replay and logs would be stale
     for stale in ("replay", "checkpoints"):
