@@ -4,17 +4,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-
-from .config import ConfigError, config_from_dict
+from ..config import ConfigError, config_from_dict
 
 
 def load_agent(path: str, task: Optional[str] = None):
     """-> (agent, cfg, suite, make_env, device) for a snapshot or checkpoint file."""
     import envs
 
-    from .agent import Agent
-    from .checkpoint import load_snapshot
-    from .trainer import env_factory, observation_spec, resolve_device
+    from ..agent import Agent
+    from ..checkpoint import load_snapshot
+    from ..trainer import env_factory, observation_spec, resolve_device
 
     state = load_snapshot(path)
     if "agent" not in state or "config" not in state:
@@ -39,7 +38,7 @@ def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_di
                   task: Optional[str] = None) -> Path:
     from envs.rendering import ensure_backend
 
-    from .evaluate import append_records, evaluate
+    from ..evaluate import append_records, evaluate
 
     if episodes <= 0:
         raise ConfigError(f"--episodes must be > 0, got {episodes}")
@@ -64,7 +63,7 @@ def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out
                   deter_only: bool = False, max_steps: Optional[int] = None, perplexity: float = 30.0) -> dict:
     from envs.rendering import ensure_backend
 
-    from .analysis.tsne import collect_features, tsne_from_features
+    from .tsne import collect_features, tsne_from_features
 
     if episodes <= 0:
         raise ConfigError(f"episodes must be > 0, got {episodes}")
@@ -72,7 +71,7 @@ def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out
     agent, cfg, suite, make_env, device, state = load_agent(path)
     ids = suite.resolve_ids(embodiments)
     out = Path(out_dir) if out_dir else Path(path).parent.parent / f"tsne-{Path(path).stem}-{embodiments}"
-    from .driver import acting_threads
+    from ..driver import acting_threads
 
     with acting_threads(device):
         feats, labels, meta = collect_features(agent, lambda eid, seed: make_env(eid), ids, episodes, max_steps,

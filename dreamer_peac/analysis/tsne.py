@@ -18,7 +18,7 @@ The CLI wiring (cli.py) loads the snapshot and builds envs; everything after tha
                       title=f"{cfg.method.name} {cfg.env.suite} ({embodiments})")
     # result: {"png", "csv", "json", "knn_accuracy", "silhouette", "silhouette_features", "n_points", ...}
 
-    # or, in two steps (what dreamer_peac/analysis_eval.py does):
+    # or, in two steps (what dreamer_peac/analysis/snapshot_eval.py does):
     feats, labels, meta = collect_features(agent, make_env_fn, ids, episodes, max_steps, deter_only, device)
     result = tsne_from_features(feats, labels, meta["names"], meta, out_dir, title=..., perplexity=30)
 
@@ -35,6 +35,8 @@ from pathlib import Path
 from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
+
+from .figures import headless_matplotlib, save_figure
 
 # Convention for batch["action"][t] passed to agent.observe (as in DreamerV2 replay): the action that
 # led to observation t; zeros at the first step of an episode.
@@ -73,14 +75,6 @@ def embed(features: np.ndarray, perplexity: float = 30.0, max_iter: int = 1000, 
     tsne = TSNE(n_components=2, perplexity=perplexity, max_iter=int(max_iter), init="pca",
                 learning_rate="auto", random_state=seed)
     return tsne.fit_transform(x).astype(np.float32)
-
-
-def _headless_matplotlib() -> None:
-    """Select the Agg backend unless the caller already imported pyplot (then leave their choice)."""
-    import sys
-    import matplotlib
-    if "matplotlib.pyplot" not in sys.modules:
-        matplotlib.use("Agg")
 
 
 def knn_accuracy(coords: np.ndarray, labels: Sequence[int], k: int = 5) -> float:
@@ -137,7 +131,7 @@ def write_tsne(coords: np.ndarray, labels: Sequence[int], names, out_dir, title:
     """Write <stem>.png (one colour per embodiment) and <stem>.csv (x, y, embodiment_id, embodiment_name,
     episode, step; one row per state). names: {embodiment_id: name} or one name per point.
     meta may give per-point `episode` and `step` (else -1). Returns {"png": path, "csv": path}."""
-    _headless_matplotlib()
+    headless_matplotlib()
     import matplotlib.pyplot as plt
     import pandas as pd
 
@@ -171,9 +165,7 @@ def write_tsne(coords: np.ndarray, labels: Sequence[int], names, out_dir, title:
     ax.set_yticks([])
     ax.legend(markerscale=3, fontsize="small", loc="best")
     fig.tight_layout()
-    png = out / f"{stem}.png"
-    fig.savefig(png, dpi=130)
-    plt.close(fig)
+    png = save_figure(fig, out / f"{stem}.png", dpi=130, bbox_inches=None)
     return {"png": str(png), "csv": str(csv)}
 
 

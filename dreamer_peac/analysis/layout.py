@@ -1,0 +1,118 @@
+"""The paper's table layout, as data: method groups and order, display names, column (suite, task) order.
+
+Method rows (the image-based DMC tables of the paper: `table_dmc_pix` and the aggregate table
+`table_dmc_image_rliable` in the appendix of /work/shared/paper/peac-neurips2024.tex, and the main
+text's generalisation table) come in two groups, skill discovery first, then exploration, split by a
+rule:
+
+    skill discovery: DIAYN, APS, LSD, CIC, PEAC-DIAYN
+    exploration:     ICM, RND, Plan2Explore, APT, LBS, Choreographer, PEAC-LBS
+
+The paper places Choreographer with the exploration methods (its caption: it "utilizes both exploration
+and skill-discovery techniques"). Rows the comparison tables do not have are placed as follows:
+  * the context ablations go just before the PEAC method they ablate, as in the ablation table
+    `table_app_abla_context_image` (DIAYN, DIAYN-Context, PEAC-DIAYN / LBS, LBS-Context, PEAC-LBS);
+  * PEAC (R_CE alone) closes the exploration group, after the exploration baselines, as PEAC does in
+    the Robosuite table (ICM, RND, LBS, PEAC);
+  * Dreamer (no pre-training) is in an "Other" group, and so is every method not listed here: they
+    come last, sorted by name, never dropped.
+
+A method class may carry a `paper_name` attribute (defined on the class itself, not inherited): it then
+names the method's row. Otherwise the name in PAPER_LAYOUT is used, and a method listed nowhere shows
+its registry name.
+
+A table row is an *arm*: (method, protocol variant). Runs of different `protocol.variant` never share a
+row (see runs.VARIANTS).
+"""
+from __future__ import annotations
+
+import functools
+from typing import Dict, Sequence, Tuple
+
+from .runs import VARIANTS
+
+SKILL, EXPLORATION, OTHER = "Skill discovery", "Exploration", "Other"
+
+# (group, ((registry name, paper name), ...)) in the paper's order. The one place the order lives.
+PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
+    (SKILL, (("diayn", "DIAYN"), ("aps", "APS"), ("lsd", "LSD"), ("cic", "CIC"),
+             ("diayn_context", "DIAYN-Context"), ("peac_diayn", "PEAC-DIAYN"))),
+    (EXPLORATION, (("icm", "ICM"), ("rnd", "RND"), ("plan2explore", "Plan2Explore"), ("apt", "APT"),
+                   ("lbs", "LBS"), ("choreo", "Choreographer"), ("choreographer", "Choreographer"),
+                   ("lbs_context", "LBS-Context"), ("peac_lbs", "PEAC-LBS"), ("peac", "PEAC"))),
+    (OTHER, (("dreamer", "Dreamer"),)),
+)
+GROUPS = tuple(g for g, _ in PAPER_LAYOUT)
+_POSITION: Dict[str, Tuple[int, int]] = {m: (gi, mi) for gi, (_, ms) in enumerate(PAPER_LAYOUT)
+                                         for mi, (m, _) in enumerate(ms)}
+_TABLE_NAME: Dict[str, str] = {m: name for _, ms in PAPER_LAYOUT for m, name in ms}
+
+# Column order of the paper's detailed tables: walker-mass, quadruped-mass, quadruped-damping;
+# stand, walk, run, flip / jump. Other suites and tasks follow, sorted by name.
+SUITE_ORDER = ("walker_mass", "quadruped_mass", "quadruped_damping")
+TASK_ORDER = ("stand", "walk", "run", "flip", "jump")
+
+
+@functools.lru_cache(maxsize=1)
+def _class_paper_names() -> Dict[str, str]:
+    """{registry name: paper_name} of the method classes that define `paper_name` themselves."""
+    from ..methods import METHODS
+    return {name: cls.__dict__["paper_name"] for name, cls in METHODS.items() if "paper_name" in cls.__dict__}
+
+
+def display_name(method: str) -> str:
+    return _class_paper_names().get(method) or _TABLE_NAME.get(method, method)
+
+
+def method_group(method: str) -> str:
+    return PAPER_LAYOUT[_POSITION[method][0]][0] if method in _POSITION else OTHER
+
+
+def method_sort_key(method: str) -> Tuple[int, int, str]:
+    """Paper order; unknown methods after every known one, by name."""
+    gi, mi = _POSITION.get(method, (len(PAPER_LAYOUT), 0))
+    return (gi, mi, method)
+
+
+def arm_sort_key(arm: Tuple[str, str]) -> Tuple:
+    """(method, variant): the method's paper position, then official, symmetric, unknown, others by name."""
+    method, variant = arm
+    vi = VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
+    return method_sort_key(method) + (vi, variant)
+
+
+def sort_arms(arms) -> list:
+    return sorted(set(arms), key=arm_sort_key)
+
+
+def arm_group(arm: Tuple[str, str]) -> str:
+    """The group heading of an arm's row. Unknown methods and Dreamer share the last group."""
+    return method_group(arm[0])
+
+
+def arm_label(arm: Tuple[str, str]) -> str:
+    """A one-line name of an arm for figures and warnings: 'PEAC-LBS [official]'."""
+    return f"{display_name(arm[0])} [{arm[1]}]"
+
+
+def task_sort_key(st: Tuple[str, str]):
+    """The paper's column order: walker-mass, quadruped-mass, quadruped-damping; stand, walk, run, flip/jump."""
+    s, t = st
+    return (SUITE_ORDER.index(s) if s in SUITE_ORDER else len(SUITE_ORDER), s,
+            TASK_ORDER.index(t) if t in TASK_ORDER else len(TASK_ORDER), t)
+
+
+def task_label(suite: str, task: str) -> str:
+    return f"{suite}/{task}"
+
+
+def task_slug(suite: str, task: str) -> str:
+    return f"{suite}__{task}".replace("/", "_").replace(" ", "_")
+
+
+def layout_rows(arms: Sequence[Tuple[str, str]]) -> Dict[str, list]:
+    """{group: [arms in paper order]} for the groups that have arms, in the paper's group order."""
+    out: Dict[str, list] = {}
+    for arm in sort_arms(arms):
+        out.setdefault(arm_group(arm), []).append(arm)
+    return out
