@@ -20,7 +20,17 @@ from typing import Any, List, Optional, Sequence
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+def _config_dir() -> Path:
+    """The YAML presets: `dreamer_peac/configs/` in an installed wheel (setup.py maps the repository's
+    configs/ there), else `configs/` at the repository root (a checkout or an editable install)."""
+    here = Path(__file__).resolve().parent
+    for path in (here / "configs", here.parent / "configs"):
+        if (path / "preset").is_dir():
+            return path
+    return here / "configs"  # missing: preset_path names it
+
+
+CONFIG_DIR = _config_dir()
 
 
 class ConfigError(ValueError):
@@ -246,6 +256,9 @@ def parse_overrides(args: Sequence[str]) -> List[str]:
 
 def preset_path(kind: str, name: str) -> Path:
     path = CONFIG_DIR / kind / f"{name}.yaml"
+    if not (CONFIG_DIR / kind).is_dir():
+        raise ConfigError(f"no preset folder {CONFIG_DIR / kind}: this install has no configs/ (reinstall with "
+                          f"`pip install .` from a checkout, which ships them)")
     if not path.exists():
         choices = sorted(p.stem for p in (CONFIG_DIR / kind).glob("*.yaml"))
         raise ConfigError(f"unknown {kind} preset {name!r}; choices: {choices}")
@@ -256,7 +269,7 @@ def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Co
     """Build a validated Config from defaults, presets and `key=value` overrides.
 
     The model-size preset (`preset=small`), the suite defaults (`env.suite=robosuite_lift`, where a
-    file exists) and the method preset (`method=peac_lbs`, or `method.name=peac_lbs`) are YAML files under configs/ (at the repository root); they are applied before the
+    file exists) and the method preset (`method=peac_lbs`, or `method.name=peac_lbs`) are YAML files under CONFIG_DIR (configs/); they are applied before the
     other overrides, so an explicit override always wins.
     """
     overrides = parse_overrides(overrides)

@@ -67,3 +67,39 @@ def test_resume_layering_and_shape_keys():
 def test_aliases():
     assert expand_aliases(["suite=walker_mass", "task=walk", "frames=10", "model.horizon=3"]) == [
         "env.suite=walker_mass", "env.task=walk", "train.frames=10", "model.horizon=3"]
+
+
+def test_a_plain_install_ships_the_presets(tmp_path):
+    """A non-editable install (a wheel) finds configs/ inside the package, without the source tree."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    src = tmp_path / "src"  # a copy, so that the build leaves nothing in the checkout
+    src.mkdir()
+    for name in ("setup.py", "setup.cfg", "pyproject.toml", "README.md"):
+        shutil.copy(repo / name, src / name)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for name in ("configs", "dreamer_peac", "envs"):
+        shutil.copytree(repo / name, src / name, ignore=ignore)
+    out = tmp_path / "dist"
+    subprocess.run([sys.executable, "-c", f"from setuptools import build_meta as b; b.build_wheel({str(out)!r})"],
+                   cwd=src, check=True, capture_output=True)
+    wheel = next(out.glob("*.whl"))
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for path in (repo / "configs").rglob("*.yaml"):
+        assert f"dreamer_peac/configs/{path.relative_to(repo / 'configs')}" in names
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    code = ("import dreamer_peac.config as c; from pathlib import Path; "
+            f"assert Path(c.CONFIG_DIR) == Path({str(site)!r}) / 'dreamer_peac' / 'configs', c.CONFIG_DIR; "
+            "cfg = c.load_config(['preset=small', 'method=peac_diayn']); print(cfg.model.rssm.stoch, cfg.method.actor_ent)")
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(site)})
+    assert res.returncode == 0, res.stderr
+    small = load_config(["preset=small", "method=peac_diayn"])
+    assert res.stdout.split() == [str(small.model.rssm.stoch), str(small.method.actor_ent)]
