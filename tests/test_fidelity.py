@@ -121,6 +121,14 @@ def test_entropy_bonus_pulls_on_a_wide_sigma():
     assert abs(log_s.grad.item()) < 0.1
 
 
+@pytest.mark.parametrize("name,pre", [("lbs", 0.0), ("peac_lbs", 1e-4), ("diayn", 0.1), ("peac_diayn", 0.1)])
+def test_actor_entropy_pretrain_from_the_agent_yaml_finetune_1e_4(name, pre):
+    """Official lbs_dreamer.yaml:9 (0), peac_lbs.yaml:15 (context_actor_ent 1e-4), diayn_dreamer.yaml:15;
+    fine-tuning: 1e-4 for all (dreamer_finetune.yaml:60, diayn.py:64)."""
+    assert make_method(cfg(name), F_DIM, ACT, N_EMB).actor_entropy == pytest.approx(pre)
+    assert make_method(cfg(name, "finetune"), F_DIM, ACT, N_EMB).actor_entropy == pytest.approx(1e-4)
+
+
 # ---- 3, 4. plain DIAYN pre-training ----------------------------------------------------------------
 @pytest.mark.parametrize("name", ["diayn", "diayn_context", "peac_diayn"])
 def test_skill_methods_pretrain_with_entropy_0_1(name):

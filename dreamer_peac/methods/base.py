@@ -36,7 +36,8 @@ A method never copies the agent; it plugs into it at these points (shape symbols
    (e.g. "wm.encoder", "wm.rssm", "wm.decoder", "method.disc", "behavior.actor"). `frozen_modules()` ->
    names whose parameters get `requires_grad=False` and no optimiser (a frozen skill network).
 
-5. Knobs: `actor_entropy` (the actor entropy scale; PEAC-DIAYN overrides it via cfg.method.actor_ent),
+5. Knobs: `actor_entropy` (the actor entropy scale: cfg.method.actor_ent in pre-training where a method
+   preset sets it, cfg.model.actor_ent in fine-tuning),
    `grad_heads()` (which heads' losses reach the world model; the reward head is dropped in pretrain).
    Class attributes: `official_finetune_heads` (the heads the official code lets shape the world model
    when fine-tuning this method) and `finetune_reward_norm` (see 2). Both apply under
@@ -166,8 +167,14 @@ class Method(nn.Module):
     # ---- 5. knobs ------------------------------------------------------------------------------
     @property
     def actor_entropy(self) -> float:
+        """Pre-training: cfg.method.actor_ent where a method preset sets it (official agent YAMLs: LBS and
+        the exploration baselines 0, the skill methods 0.1), else cfg.model.actor_ent. Fine-tuning:
+        cfg.model.actor_ent (1e-4) for every method, as the official code (dreamer_finetune.yaml:60 for
+        DreamerAgent fine-tuning, peac_lbs.yaml:15 context_actor_ent, diayn.py:64 finetune_mode)."""
         ent = self.cfg.method.actor_ent
-        return self.cfg.model.actor_ent if ent is None else ent
+        if ent is None or self.phase != "pretrain":
+            return self.cfg.model.actor_ent
+        return ent
 
     @property
     def official(self) -> bool:

@@ -240,13 +240,6 @@ class DIAYN(Method):
     def frozen_modules(self) -> List[str]:
         return super().frozen_modules() + (["method.skill_net"] if self.finetuning else [])
 
-    # ---- 5. knobs -------------------------------------------------------------------------------
-    @property
-    def actor_entropy(self) -> float:
-        if self.finetuning:         # official finetune_mode resets the actor entropy to 1e-4
-            return self.cfg.model.actor_ent
-        return super().actor_entropy
-
     # ---- 6. behaviour ---------------------------------------------------------------------------
     def prepare_update(self, batch, agent) -> None:
         if not self.regress or getattr(self, "_solved_seen", False):
