@@ -265,5 +265,108 @@ def test_reads_folders_written_by_the_real_writers(tmp_path, experts_file):
     assert loaded.skipped == [] and len(loaded.runs) == 1
     r = loaded.runs[0]
     assert (r.method, r.suite, r.task, r.seed, r.phase) == ("peac_lbs", "walker_mass", "walk", 2, "finetune")
+    assert r.variant == "official"            # protocol.variant as save_config writes it (the default)
     s = R.score_frame(loaded.runs)
     assert s[s.split == "train"]["return"].iloc[0] == pytest.approx(final_train("peac_lbs", "walk", 2))
+
+
+# ----------------------------------------------------------------------------------------------
+# The paper's layout (issue 11) and protocol variants (issue 9)
+# ----------------------------------------------------------------------------------------------
+from dreamer_peac.analysis import layout as L  # noqa: E402
+
+
+def one_run(root, name, method, value, task="stand", seed=0, variant=None, config=True):
+    """A fine-tuning run whose every eval record (train and unseen) returns `value`."""
+    ident = dict(method=method, suite="walker_mass", task=task, seed=seed, phase="finetune")
+    records = [rec(10000, 0, "train", value, **ident), rec(10000, 1, "unseen", value, **ident)]
+    cfg = None
+    if config:
+        cfg = {"phase": "finetune", "seed": seed, "method": {"name": method},
+               "env": {"suite": "walker_mass", "task": task}}
+        if variant is not None:
+            cfg["protocol"] = {"variant": variant}
+    return write_run(root, name, records, config=cfg)
+
+
+# the image-based DMC tables of the paper (table_dmc_pix, table_dmc_image_rliable): skill methods, a rule,
+# exploration methods; the context ablations next to their PEAC method; then the rest
+PAPER_ORDER = ["diayn", "aps", "lsd", "cic", "diayn_context", "peac_diayn",
+               "icm", "rnd", "plan2explore", "apt", "lbs", "choreo", "lbs_context", "peac_lbs", "peac",
+               "dreamer", "zz_mystery"]
+
+
+def test_rows_follow_the_papers_order_and_groups(tmp_path, experts_file):
+    root = tmp_path / "runs"
+    # written in a shuffled order so that neither folder order nor name order gives the paper's order
+    for i, m in enumerate(sorted(PAPER_ORDER, key=lambda m: (len(m) * 7919) % 31)):
+        one_run(root, f"run{i:02d}", m, 100.0 + i, variant="official")
+    out = tmp_path / "out"
+    summary = R.run_report(root, out, experts_file, reps=50, log=lambda s: None)
+    assert summary["runs_used"] == len(PAPER_ORDER)
+    wide = pd.read_csv(out / "tables" / "per_task_train.csv")
+    assert list(wide["method"]) == PAPER_ORDER                    # unknown method last, not dropped
+    agg = pd.read_csv(out / "aggregates.csv")
+    iqm = agg[(agg.split == "train") & (agg.metric == "IQM")]
+    assert list(iqm["method"]) == PAPER_ORDER
+    md = (out / "tables" / "per_task_train.md").read_text().splitlines()
+    rows = [line.split(" | ")[0].lstrip("| ") for line in md if line.startswith("| ")][1:]
+    want = (["**Skill discovery**", "DIAYN", "APS", "LSD", "CIC", "DIAYN-Context", "PEAC-DIAYN",
+             "**Exploration**", "ICM", "RND", "Plan2Explore", "APT", "LBS", "Choreographer", "LBS-Context",
+             "PEAC-LBS", "PEAC", "**Other**", "DreamerV2", "zz_mystery"])
+    assert rows == want
+    agg_md = (out / "aggregates.md").read_text()
+    assert agg_md.index("**Skill discovery**") < agg_md.index("PEAC-DIAYN") < agg_md.index("**Exploration**") \
+        < agg_md.index("| ICM |") < agg_md.index("PEAC-LBS") < agg_md.index("**Other**") < agg_md.index("zz_mystery")
+
+
+def test_layout_names_and_class_paper_name(monkeypatch):
+    assert L.method_group("peac_diayn") == L.SKILL and L.method_group("choreo") == L.EXPLORATION
+    assert L.method_group("nobody") == L.OTHER
+    assert L.method_sort_key("nobody") > L.method_sort_key("dreamer") > L.method_sort_key("peac_lbs")
+    assert L.display_name("nobody") == "nobody" and L.display_name("plan2explore") == "Plan2Explore"
+    # a method class that defines paper_name itself names its row
+    from dreamer_peac.methods import METHODS
+    monkeypatch.setattr(METHODS["lbs"], "paper_name", "LBS (class)", raising=False)
+    L._class_paper_names.cache_clear()
+    try:
+        assert L.display_name("lbs") == "LBS (class)"
+    finally:
+        monkeypatch.undo()
+        L._class_paper_names.cache_clear()
+    assert L.display_name("lbs") == "LBS"
+
+
+def test_variants_get_their_own_rows_and_are_never_pooled(tmp_path, experts_file):
+    root = tmp_path / "runs"
+    for seed in (0, 1):
+        one_run(root, f"off-s{seed}", "peac_lbs", 900.0 + seed, seed=seed, variant="official")
+        one_run(root, f"sym-s{seed}", "peac_lbs", 500.0 + seed, seed=seed, variant="symmetric")
+        one_run(root, f"old-s{seed}", "peac_lbs", 100.0 + seed, seed=seed)             # config.yaml predates the key
+    one_run(root, "bare", "lbs", 300.0, config=False)                               # no config.yaml at all
+    logs = []
+    summary = R.run_report(root, tmp_path / "out", experts_file, reps=50, log=logs.append)
+    assert summary["skipped"] == [] and summary["runs_used"] == 7      # same seed, other variant: no duplicate
+    assert summary["variants"] == ["official", "symmetric", "unknown"]
+    text = "\n".join(logs)
+    assert "never pooled" in text and "labelled 'unknown'" in text
+    out = tmp_path / "out"
+    wide = pd.read_csv(out / "tables" / "per_task_train.csv", index_col=["method", "variant"])
+    assert list(wide.index) == [("lbs", "unknown"), ("peac_lbs", "official"), ("peac_lbs", "symmetric"),
+                                ("peac_lbs", "unknown")]
+    assert wide.loc[("peac_lbs", "official"), "walker_mass/stand"] == pytest.approx(900.5)
+    assert wide.loc[("peac_lbs", "symmetric"), "walker_mass/stand"] == pytest.approx(500.5)
+    assert wide.loc[("peac_lbs", "unknown"), "walker_mass/stand"] == pytest.approx(100.5)
+    agg = pd.read_csv(out / "aggregates.csv")
+    mean = agg[(agg.split == "unseen") & (agg.metric == "Mean")].set_index(["method", "variant"])
+    assert mean.loc[("peac_lbs", "official"), "value"] == pytest.approx(900.5 / 1000)
+    assert mean.loc[("peac_lbs", "symmetric"), "value"] == pytest.approx(500.5 / 1000)
+    assert mean.loc[("peac_lbs", "symmetric"), "n_runs"] == 2
+    suite = pd.read_csv(out / "tables" / "per_suite_train.csv").set_index(["method", "variant"])
+    assert suite.loc[("peac_lbs", "official"), "n_runs"] == 2
+    curves = pd.read_csv(out / "curves" / "curves.csv")
+    assert set(curves[curves.method == "peac_lbs"]["variant"]) == {"official", "symmetric", "unknown"}
+    md = (out / "tables" / "per_task_train.md").read_text()
+    assert "| PEAC-LBS | official | **900.5** |" in md and "| PEAC-LBS | symmetric | 500.5 |" in md
+    assert "| PEAC-LBS | unknown | 100.5 |" in md and "| LBS | unknown | 300.0 |" in md
+    assert "| PEAC-LBS | symmetric | 0.50 [" in (out / "aggregates.md").read_text()

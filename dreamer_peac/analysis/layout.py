@@ -40,7 +40,7 @@ PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
     (EXPLORATION, (("icm", "ICM"), ("rnd", "RND"), ("plan2explore", "Plan2Explore"), ("apt", "APT"),
                    ("lbs", "LBS"), ("choreo", "Choreographer"), ("choreographer", "Choreographer"),
                    ("lbs_context", "LBS-Context"), ("peac_lbs", "PEAC-LBS"), ("peac", "PEAC"))),
-    (OTHER, (("dreamer", "Dreamer"),)),
+    (OTHER, (("dreamer", "DreamerV2"),)),
 )
 GROUPS = tuple(g for g, _ in PAPER_LAYOUT)
 _POSITION: Dict[str, Tuple[int, int]] = {m: (gi, mi) for gi, (_, ms) in enumerate(PAPER_LAYOUT)
