@@ -52,6 +52,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..nets import StreamNorm
+from ..nets.heads import orthogonal_init
 from .base import Method
 
 Tensor = torch.Tensor
@@ -73,12 +74,14 @@ def diayn_reward(logits: Tensor, skill: Tensor) -> Tensor:
     return logq.gather(-1, idx[..., None]).squeeze(-1) + math.log(k)
 
 
-def resample_skills(skill: Tensor, count: Tensor, is_first: Tensor, every: int):
+def resample_skills(skill: Tensor, count: Tensor, is_first: Tensor, every: int, draw=None):
     """Skill schedule of the policy state, without host syncs.
     skill (B,K) current skills, count (B,) int64 steps since the last draw, is_first (B,) bool.
-    A new uniform skill is drawn where `is_first` or `count >= every`; -> (skill, count + 1 / 1)."""
+    A new skill is drawn where `is_first` or `count >= every`; -> (skill, count + 1 / 1).
+    draw(n, device) -> (n, K) draws it (default: uniform one-hot; APS/CIC: unit Gaussian directions)."""
     redraw = is_first.bool() | (count >= every)
-    new = random_skills(skill.shape[0], skill.shape[-1], skill.device).to(skill.dtype)
+    draw = draw or (lambda n, device: random_skills(n, skill.shape[-1], device))
+    new = draw(skill.shape[0], skill.device).to(skill.dtype)
     skill = torch.where(redraw[:, None], new, skill)
     count = torch.where(redraw, torch.zeros_like(count), count) + 1
     return skill, count
@@ -110,6 +113,7 @@ class SkillNet(nn.Module):
         self.trunk = nn.Sequential(nn.Linear(feat_dim, units), nn.ReLU(), nn.Linear(units, units), nn.ReLU())
         self.skill_head = nn.Linear(units, num_skills)
         self.emb_head = nn.Linear(units, num_embodiments) if num_embodiments else None
+        orthogonal_init(self)       # official diayn.py:25, peac_diayn.py:33 (utils.weight_init)
 
     def forward(self, feat: Tensor):
         h = self.trunk(feat)
@@ -207,8 +211,12 @@ class DIAYN(Method):
         if self.regress:            # the one regressed skill z* for every start state
             extras["skill"] = self.solved_skill.expand(n, self.num_skills)
         elif not self.finetuning:   # meta fine-tuning: the meta-controller picks the skill at every step
-            extras["skill"] = random_skills(n, self.num_skills, device)
+            extras["skill"] = self.draw_skills(n, device)
         return extras
+
+    def draw_skills(self, n: int, device) -> Tensor:
+        """(n, K) skills from the prior p(z): uniform one-hot (APS/CIC override: unit Gaussian directions)."""
+        return random_skills(n, self.num_skills, device)
 
     def init_policy_state(self, batch_size, device):
         # count starts at skill_every so the very first step always draws a skill
@@ -223,7 +231,7 @@ class DIAYN(Method):
         if state is None:
             state = self.init_policy_state(feat.shape[0], feat.device)
         skill, count = resample_skills(state["skill"], state["count"], obs["is_first"].to(feat.device),
-                                       self.skill_every)
+                                       self.skill_every, self.draw_skills)
         if self.regress:            # z* once regressed (no host sync: torch.where on the flag)
             skill = torch.where(self.solved, self.solved_skill.expand_as(skill), skill)
         state = {**state, "skill": skill, "count": count}

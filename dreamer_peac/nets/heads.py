@@ -52,12 +52,23 @@ class Actor(nn.Module):
         return self.dist_cls(torch.tanh(mean), self.init_std * torch.sigmoid(std / 2) + self.min_std)
 
 
+def orthogonal_init(module: nn.Module) -> nn.Module:
+    """Orthogonal weights and zero biases for every Linear (the official `utils.weight_init`, CEURL
+    utils.py:60-65, applied to PEAC's task model and the DIAYN networks)."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.orthogonal_(m.weight)
+            nn.init.zeros_(m.bias)
+    return module
+
+
 class Discriminator(nn.Module):
-    """PEAC embodiment discriminator q(e | h, s): MLP F -> units -> units -> N, ReLU. (..., F) -> logits."""
+    """PEAC embodiment discriminator q(e | h, s): MLP F -> units -> units -> N, ReLU, orthogonal init
+    (CEURL agent/peac.py:35). (..., F) -> logits."""
 
     def __init__(self, inp: int, num_classes: int, units: int):
         super().__init__()
-        self.net = mlp(inp, num_classes, 2, units, act=nn.ReLU)
+        self.net = orthogonal_init(mlp(inp, num_classes, 2, units, act=nn.ReLU))
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
         return self.net(feat)
