@@ -9,7 +9,8 @@ chosen (``envs.rendering.ensure_backend``) when the first env is built.
 
 Gymnasium ids (registered on import): ``dreamer_peac/<suite>-<task>-v0``, with the embodiment and the
 other :func:`make_env` arguments as keyword arguments, e.g.
-``gymnasium.make("dreamer_peac/quadruped_damping-jump-v0", embodiment_id=2, reward_free=True)``.
+``gymnasium.make("dreamer_peac/quadruped_damping-jump-v0", embodiment_id=2, reward_free=True)``; a
+pair task of a mixed suite is spelled with "." there (``walker_humanoid-walker_run.humanoid_walk-v0``).
 """
 from __future__ import annotations
 
@@ -63,12 +64,22 @@ def make_env(suite: str, task: str, embodiment_id: int, seed: Optional[int] = 0,
         return make_robosuite_env(spec, emb, task, seed=seed, image_size=image_size,
                                   reward_free=reward_free, obs_state=obs_state,
                                   shadowsize=shadowsize, **kw)
+    if spec.kind == "a1":
+        from envs.a1 import make_a1_env   # A1-disabled (needs pybullet's a1 assets)
+        if action_repeat is not None:
+            kw["action_repeat"] = action_repeat
+        if episode_frames is not None:
+            kw["episode_frames"] = episode_frames
+        return make_a1_env(spec, emb, task, seed=seed, image_size=image_size,
+                           reward_free=reward_free, obs_state=obs_state, shadowsize=shadowsize, **kw)
     raise ValueError(f"suite {spec.name!r} has unknown kind {spec.kind!r}; valid kinds: "
-                     f"['dmc', 'robosuite']")
+                     f"['dmc', 'robosuite', 'a1']")
 
 
 def gym_id(suite: str, task: str) -> str:
-    return f"{GYM_NAMESPACE}/{suite}-{task}-v0"
+    """``dreamer_peac/<suite>-<task>-v0``; a pair task's "+" is written "." (gymnasium ids allow
+    letters, digits, "_", "-", ".", ":" only): ``dreamer_peac/walker_cheetah-walker_stand.cheetah_run-v0``."""
+    return f"{GYM_NAMESPACE}/{suite}-{task.replace('+', '.')}-v0"
 
 
 def _gym_entry(suite: str, task: str, embodiment_id: int = 0, **kw):

@@ -78,7 +78,8 @@ def main(out_dir: str = "runs/env_demo", steps: int = 4, suites: Optional[Sequen
             frames = results[k]
             k += 1
             hwc = [f.transpose(1, 2, 0) for f in frames]
-            label = _label(image_size, 110, f"id {e.id} {e.split}\n{e.name}", not e.train)
+            width = max(110, 8 + 7 * max(len(x.name) for x in spec.embodiments))   # whole names
+            label = _label(image_size, width, f"id {e.id} {e.split}\n{e.name}", not e.train)
             sep = np.full((image_size, 2, 3), 255, np.uint8)
             rows.append(np.concatenate([label] + [x for f in hwc for x in (sep, f)], axis=1))
         grid = np.concatenate([np.concatenate([r, np.full((2, r.shape[1], 3), 255, np.uint8)])

@@ -1,22 +1,33 @@
-"""DMC embodiment envs (walker / quadruped with scaled masses or damping) as gymnasium envs.
+"""DMC embodiment envs (walker / quadruped / cheetah / humanoid, scaled or re-shaped) as gymnasium envs.
 
 One env = one embodiment of one suite, one task. The paper's DMC-pixels setting: 64x64 RGB uint8
-frames, channels first, camera 0 (walker) / 2 (quadruped), action repeat 2, 1000 control steps per
-episode (500 agent steps), actions in [-1, 1].
+frames, channels first, camera 0 (walker, cheetah, humanoid) / 2 (quadruped), action repeat 2, 1000
+control steps per episode (500 agent steps), actions in [-1, 1].
+
+Actions: the agent's unified action (suite.action_dim) is clipped to [-1, 1], sliced to the robot's own
+actuators (``ActionProjector``: the first ``nu`` dims; the rest are ignored, so they cost nothing and earn
+nothing), then mapped linearly onto each actuator's ``ctrlrange`` [lo, hi]: ctrl = lo + (a + 1)(hi - lo)/2,
+as dm_control's ``action_scale.Wrapper(minimum=-1, maximum=1)`` does in URLB and the official code
+(CEURL ``DMC_image/envs.py:540``). This is the identity where the range is [-1, 1] (walker, cheetah,
+humanoid) but not for the quadruped ([-1, 1], [-1, 1.1], [-0.8, 0.8]).
 
 Cost model: a 64x64 frame costs ~20 ms (walker) / ~40 ms (quadruped) on a CPU, a control step well
 under 1 ms. So the env renders exactly once per agent step (after the last repeat), reuses one camera
 (scene + pixel buffer) for the whole life of the env, and does no per-step work beyond physics, the
 optional task reward and one frame copy (into a fresh array, or into a caller-owned buffer such as the
-vector env's shared memory, see ``image_out``). The state vector is only computed with ``obs_state``.
+vector env's shared memory, see ``image_out``). The state vector is only computed with ``obs_state``; in
+a mixed suite it is zero-padded to the largest robot's state size, so every embodiment has one shape.
 
 Embodiment parameters are applied by name through ``PARAM_APPLIERS`` (model arrays, scaled once after
 compilation; the model is never reset, so they persist across resets; inertia is not scaled, as in the
-official code) or ``XML_EDITORS`` (MJCF edits before compilation, for morphology suites to come).
+official code) or ``XML_EDITORS`` (MJCF edits before compilation, ``envs/morph.py``). The edited MJCF
+text is cached per (robot, task, MJCF parameters), so an edit runs once per embodiment in a process,
+never per env build or reset.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 from typing import Callable, Dict, Optional, Tuple
 
 import gymnasium as gym
@@ -29,9 +40,10 @@ from envs.rendering import chosen_backend, ensure_backend
 ensure_backend()   # MUJOCO_GL must be final before dm_control is imported
 
 from dm_control.mujoco.engine import Camera  # noqa: E402
-from dm_control.suite import common, quadruped, walker  # noqa: E402
+from dm_control.suite import cheetah, common, humanoid, quadruped, walker  # noqa: E402
 
 from envs import tasks as _tasks  # noqa: E402
+from envs.morph import XML_EDITORS  # noqa: E402,F401  (name -> MJCF editor, see envs/morph.py)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -50,8 +62,7 @@ PARAM_APPLIERS: Dict[str, Callable[[object, float], None]] = {
     "mass": _scale_body_mass,
     "damping": _scale_dof_damping,
 }
-# name -> fn(xml: bytes|str, value) -> xml: MJCF edits before compilation (e.g. a torso length).
-XML_EDITORS: Dict[str, Callable[[object, float], object]] = {}
+# XML_EDITORS (imported above): name -> fn(xml, value) -> xml, MJCF edits before compilation.
 
 
 # ---------------------------------------------------------------------------------------------
@@ -64,6 +75,14 @@ def _walker_xml(task: _tasks.TaskDef):
 def _quadruped_xml(task: _tasks.TaskDef):
     # As the suite (and URLB): floor size = time limit (20 s) x the task's speed.
     return quadruped.make_model(floor_size=20 * task.speed), common.ASSETS
+
+
+def _cheetah_xml(task: _tasks.TaskDef):
+    return common.read_model("cheetah.xml"), common.ASSETS
+
+
+def _humanoid_xml(task: _tasks.TaskDef):
+    return common.read_model("humanoid.xml"), common.ASSETS
 
 
 def _walker_state(physics) -> np.ndarray:
@@ -79,18 +98,55 @@ def _quadruped_state(physics) -> np.ndarray:
     return np.concatenate(parts).astype(np.float32)
 
 
+def _cheetah_state(physics) -> np.ndarray:
+    # the suite's observation: positions without the horizontal one (8), velocities (9)
+    return np.concatenate([physics.data.qpos[1:], physics.velocity()]).astype(np.float32)
+
+
+def _humanoid_state(physics) -> np.ndarray:
+    # the suite's (non-pure) observation: joint angles (21), head height (1), extremities (12), torso
+    # vertical (3), com velocity (3), velocity (27)
+    return np.concatenate([physics.joint_angles(), [physics.head_height()], physics.extremities(),
+                           physics.torso_vertical_orientation(),
+                           physics.center_of_mass_velocity(), physics.velocity()]).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class DomainDef:
     physics_cls: type
     xml: Callable
     control_timestep: float
     state: Callable[[object], np.ndarray]
+    state_dim: int = 0              # len(state(physics)), to pad mixed suites without building models
+    camera: int = 0                 # default camera where the suite sets none (mixed suites)
 
 
 DOMAINS: Dict[str, DomainDef] = {
-    "walker": DomainDef(walker.Physics, _walker_xml, 0.025, _walker_state),
-    "quadruped": DomainDef(quadruped.Physics, _quadruped_xml, 0.02, _quadruped_state),
+    "walker": DomainDef(walker.Physics, _walker_xml, 0.025, _walker_state, 24, 0),
+    "quadruped": DomainDef(quadruped.Physics, _quadruped_xml, 0.02, _quadruped_state, 78, 2),
+    # dm_control's cheetah has no control_timestep of its own: the model's 0.01 (1000 steps in 10 s)
+    "cheetah": DomainDef(cheetah.Physics, _cheetah_xml, 0.01, _cheetah_state, 17, 0),
+    "humanoid": DomainDef(humanoid.Physics, _humanoid_xml, 0.025, _humanoid_state, 67, 0),
 }
+
+
+@functools.lru_cache(maxsize=64)
+def _model_xml(robot: str, task: str, xml_params: Tuple[Tuple[str, float], ...]) -> str:
+    """The robot's MJCF for ``task`` with the MJCF edits applied (cached: once per embodiment)."""
+    xml, _ = DOMAINS[robot].xml(_tasks.get_task(robot, task))
+    for k, v in xml_params:
+        xml = XML_EDITORS[k](xml, v)
+    return xml.decode() if isinstance(xml, bytes) else xml
+
+
+def ctrl_affine(ctrlrange: np.ndarray, limited: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """(offset, scale) with ctrl = offset + scale * a mapping a in [-1, 1] onto [lo, hi] per actuator.
+
+    Unlimited actuators keep the action as is (offset 0, scale 1)."""
+    lo, hi = ctrlrange[:, 0].astype(np.float64), ctrlrange[:, 1].astype(np.float64)
+    scale = np.where(limited, (hi - lo) / 2.0, 1.0)
+    offset = np.where(limited, (hi + lo) / 2.0, 0.0)
+    return offset, scale
 
 
 def validate_args(suite: SuiteSpec, task: str, embodiment_id, image_size, action_repeat,
@@ -110,6 +166,11 @@ def validate_args(suite: SuiteSpec, task: str, embodiment_id, image_size, action
                          f"{action_repeat}, got {episode_frames!r}")
     if camera is None:
         camera = suite.camera
+    if camera is None:                       # mixed suites: each robot's own camera
+        robot = suite.robot_of(emb.id)
+        if robot not in DOMAINS:
+            raise ValueError(f"embodiment {emb.name!r} is a {robot!r}; DMC robots: {list(DOMAINS)}")
+        camera = DOMAINS[robot].camera
     if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) or camera < -1:
         raise ValueError(f"camera must be an int camera index (-1 = free camera), got {camera!r}")
     if isinstance(shadowsize, bool) or not isinstance(shadowsize, (int, np.integer)) \
@@ -134,24 +195,25 @@ class DMCEnv(gym.Env):
                  camera: Optional[int] = None, obs_scale: bool = False, pixels: bool = True,
                  render_mode: Optional[str] = "rgb_array"):
         spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
-        if spec.kind != "dmc" or spec.domain not in DOMAINS:
+        if spec.kind != "dmc" or any(r not in DOMAINS for r in spec.robots):
             raise ValueError(f"suite {spec.name!r} is not a DMC suite; DMC domains: "
                              f"{list(DOMAINS)}")
         emb, camera = validate_args(spec, task, embodiment_id, image_size, action_repeat,
                                     episode_frames, camera, shadowsize)
+        robot = spec.robot_of(emb.id)
+        robot_task = spec.task_for(emb.id, task)     # a mixed suite's pair: this robot's part
         self.suite, self.embodiment, self.task_name = spec, emb, task
         self.reward_free = bool(reward_free)
         self.render_mode = render_mode
         self.render_backend = chosen_backend()
-        domain = DOMAINS[spec.domain]
-        taskdef = _tasks.get_task(spec.domain, task)
+        domain = DOMAINS[robot]
+        taskdef = _tasks.get_task(robot, robot_task)
+        self.robot, self.robot_task = robot, robot_task
 
-        # --- model: MJCF edits, compile, array edits (once; reset never touches the model) ---
-        xml, assets = domain.xml(taskdef)
-        for k, v in emb.params.items():
-            if k in XML_EDITORS:
-                xml = XML_EDITORS[k](xml, v)
-        physics = domain.physics_cls.from_xml_string(xml, assets)
+        # --- model: MJCF edits (cached), compile, array edits (once; reset never touches the model) ---
+        xml_params = tuple((k, float(v)) for k, v in emb.params.items() if k in XML_EDITORS)
+        xml = _model_xml(robot, robot_task, xml_params)
+        physics = domain.physics_cls.from_xml_string(xml, common.ASSETS)
         for k, v in emb.params.items():
             if k in PARAM_APPLIERS:
                 PARAM_APPLIERS[k](physics, v)
@@ -187,7 +249,13 @@ class DMCEnv(gym.Env):
 
         # --- spaces ---
         native = int(physics.model.nu)
+        if native != emb.action_dim:
+            raise ValueError(f"embodiment {emb.name!r}: the registry says {emb.action_dim} actuators, "
+                             f"the {robot} model has {native}; fix envs/registry.py")
         self.projector = ActionProjector(native, spec.action_dim)
+        self._ctrl_offset, self._ctrl_scale = ctrl_affine(
+            physics.model.actuator_ctrlrange, physics.model.actuator_ctrllimited.astype(bool))
+        self._state_dim = max(DOMAINS[r].state_dim for r in spec.robots)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
         spaces = {}
         if self._pixels:
@@ -195,14 +263,16 @@ class DMCEnv(gym.Env):
         spaces["embodiment_id"] = gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64)
         if self._obs_state:
             dim = domain.state(physics).shape[0]
-            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+            if dim != domain.state_dim:
+                raise ValueError(f"{robot} state has {dim} dims, DOMAINS says {domain.state_dim}")
+            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (self._state_dim,), np.float32)
         if self._obs_scale:
             spaces["embodiment_scale"] = gym.spaces.Box(0.0, np.inf, (), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         self._scale_obs = np.asarray(emb.scale if emb.scale is not None else np.nan, np.float32)
         self._info = {"embodiment_id": emb.id, "embodiment_name": emb.name,
                       "embodiment_scale": emb.scale, "embodiment_params": dict(emb.params),
-                      "split": emb.split}
+                      "split": emb.split, "robot": robot, "robot_task": robot_task}
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -239,7 +309,11 @@ class DMCEnv(gym.Env):
             obs["image"] = self._last_image = self._render_frame()
         obs["embodiment_id"] = np.array(self.embodiment.id, np.int64)
         if self._obs_state:
-            obs["state"] = self._domain.state(self.physics)
+            state = self._domain.state(self.physics)
+            if state.shape[0] < self._state_dim:      # mixed suites: zero padding to one shape
+                state = np.concatenate([state, np.zeros(self._state_dim - state.shape[0],
+                                                        np.float32)])
+            obs["state"] = state
         if self._obs_scale:
             obs["embodiment_scale"] = self._scale_obs.copy()
         return obs
@@ -264,7 +338,8 @@ class DMCEnv(gym.Env):
                              f"{a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action has non-finite values: {a}")
-        ctrl = self.projector.to_native(np.clip(a, -1.0, 1.0))
+        native = self.projector.to_native(np.clip(a, -1.0, 1.0))
+        ctrl = self._ctrl_offset + self._ctrl_scale * native     # [-1, 1] -> ctrlrange (module doc)
         physics, reward_fn = self.physics, self._reward_fn
         physics.data.ctrl[:] = ctrl
         reward = 0.0

@@ -7,12 +7,23 @@ tol = ``dm_control.utils.rewards.tolerance``. Sources (formulas and constants, n
 * walker flip: URLB ``custom_dmc_tasks/walker.py``: spin speed 5, angular momentum of the torso subtree
   about the world y axis;
 * quadruped walk / run: dm_control ``suite/quadruped.py`` (Move): speeds 0.5 / 5;
-* quadruped stand / jump: URLB ``custom_dmc_tasks/quadruped.py``: stand = upright, jump height 1.0.
+* quadruped stand / jump: URLB ``custom_dmc_tasks/quadruped.py``: stand = upright, jump height 1.0;
+* cheetah run: dm_control ``suite/cheetah.py``: tol(v_x, (10, inf), margin 10, linear, value 0 at margin),
+  v_x = x-velocity of the centre of mass (``torso_subtreelinvel``);
+* cheetah run_backward / flip / flip_backward: URLB ``custom_dmc_tasks/cheetah.py``: the same tolerance
+  on -v_x (run_backward), and on +L_y / -L_y with spin speed 5 (flip / flip_backward), L_y = angular
+  momentum of the torso subtree about the world y axis;
+* humanoid stand / walk / run: dm_control ``suite/humanoid.py``: stand = tol(head height, (1.4, inf),
+  margin 0.35) x tol(upright, (0.9, inf), margin 1.9, linear); small control = (4 + mean_i
+  tol(u_i, margin 1, quadratic)) / 5, over the humanoid's own 21 controls; stand: x mean tol(v_xy,
+  margin 2); walk / run: x (5 tol(|v_xy|, (s, inf), margin s, linear) + 1) / 6, s = 1 / 10.
 
 Initial states: walker, every task: the limited joints are drawn uniformly in their range and the
 rotational ones uniformly in angle (``randomize_limited_and_rotational_joints``). Quadruped, every task: a
 uniformly random orientation, lowered to the lowest height without contacts (suite's
-``_find_non_contacting_height``).
+``_find_non_contacting_height``). Cheetah, every task: limited joints uniform in their range, then 200
+physics steps to settle, time reset to 0 (dm_control and URLB alike). Humanoid, every task: limited and
+rotational joints drawn as for the walker, redrawn until nothing is in contact.
 
 Each function takes a dm_control ``Physics`` of the matching domain (``envs.dmc``), whose helper
 methods read the state (torso height, upright, ...).
@@ -41,6 +52,13 @@ WALKER_SPIN_SPEED = 5.0
 QUADRUPED_WALK_SPEED = 0.5
 QUADRUPED_RUN_SPEED = 5.0
 QUADRUPED_JUMP_HEIGHT = 1.0
+# cheetah (dm_control suite / URLB)
+CHEETAH_RUN_SPEED = 10.0
+CHEETAH_SPIN_SPEED = 5.0
+# humanoid (dm_control suite)
+HUMANOID_STAND_HEIGHT = 1.4
+HUMANOID_WALK_SPEED = 1.0
+HUMANOID_RUN_SPEED = 10.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -77,6 +95,29 @@ def quadruped_torso_velocity_x(physics) -> float:
 def quadruped_com_height(physics) -> float:
     """Height of the centre of mass: URLB's ``center_of_mass`` sensor (subtreecom of the torso)."""
     return float(physics.named.data.sensordata["center_of_mass"][2])
+
+
+def cheetah_com_velocity(physics) -> float:
+    """x-velocity of the centre of mass (the ``torso_subtreelinvel`` sensor, dm_control's ``speed``)."""
+    return float(physics.named.data.sensordata["torso_subtreelinvel"][0])
+
+
+def cheetah_angular_momentum(physics) -> float:
+    """Angular momentum of the torso subtree about the world y axis (URLB's ``angmomentum``)."""
+    return float(physics.named.data.subtree_angmom["torso"][1])
+
+
+def humanoid_head_height(physics) -> float:
+    return float(physics.named.data.xpos["head", "z"])
+
+
+def humanoid_torso_upright(physics) -> float:
+    return float(physics.named.data.xmat["torso", "zz"])
+
+
+def humanoid_com_velocity_xy(physics) -> np.ndarray:
+    """Horizontal velocity of the centre of mass (``torso_subtreelinvel`` sensor), shape (2,)."""
+    return np.array(physics.named.data.sensordata["torso_subtreelinvel"][:2], np.float64)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -139,6 +180,57 @@ def quadruped_run_reward(physics) -> float:
     return _quadruped_move_reward(physics, QUADRUPED_RUN_SPEED)
 
 
+def _cheetah_tol(value: float, target: float) -> float:
+    return float(tolerance(value, bounds=(target, INF), margin=target, value_at_margin=0,
+                           sigmoid="linear"))
+
+
+def cheetah_run_reward(physics) -> float:
+    return _cheetah_tol(cheetah_com_velocity(physics), CHEETAH_RUN_SPEED)
+
+
+def cheetah_run_backward_reward(physics) -> float:
+    return _cheetah_tol(-cheetah_com_velocity(physics), CHEETAH_RUN_SPEED)
+
+
+def cheetah_flip_reward(physics) -> float:
+    return _cheetah_tol(cheetah_angular_momentum(physics), CHEETAH_SPIN_SPEED)
+
+
+def cheetah_flip_backward_reward(physics) -> float:
+    return _cheetah_tol(-cheetah_angular_momentum(physics), CHEETAH_SPIN_SPEED)
+
+
+def _humanoid_reward(physics, speed: float) -> float:
+    standing = tolerance(humanoid_head_height(physics), bounds=(HUMANOID_STAND_HEIGHT, INF),
+                         margin=HUMANOID_STAND_HEIGHT / 4)
+    upright = tolerance(humanoid_torso_upright(physics), bounds=(0.9, INF), sigmoid="linear",
+                        margin=1.9, value_at_margin=0)
+    small_control = tolerance(np.asarray(physics.data.ctrl), margin=1, value_at_margin=0,
+                              sigmoid="quadratic").mean()
+    small_control = (4.0 + small_control) / 5.0
+    v_xy = humanoid_com_velocity_xy(physics)
+    if speed == 0:
+        motion = tolerance(v_xy, margin=2).mean()
+    else:
+        move = tolerance(np.linalg.norm(v_xy), bounds=(speed, INF), margin=speed,
+                         value_at_margin=0, sigmoid="linear")
+        motion = (5.0 * move + 1.0) / 6.0
+    return float(small_control * standing * upright * motion)
+
+
+def humanoid_stand_reward(physics) -> float:
+    return _humanoid_reward(physics, 0.0)
+
+
+def humanoid_walk_reward(physics) -> float:
+    return _humanoid_reward(physics, HUMANOID_WALK_SPEED)
+
+
+def humanoid_run_reward(physics) -> float:
+    return _humanoid_reward(physics, HUMANOID_RUN_SPEED)
+
+
 # ---------------------------------------------------------------------------------------------
 # Initial states (called inside ``physics.reset_context()``)
 # ---------------------------------------------------------------------------------------------
@@ -152,6 +244,23 @@ def quadruped_initialize(physics, random: np.random.RandomState) -> None:
     orientation = random.randn(4)
     orientation /= np.linalg.norm(orientation)
     quadruped._find_non_contacting_height(physics, orientation)  # noqa: SLF001 (suite helper)
+
+
+def cheetah_initialize(physics, random: np.random.RandomState) -> None:
+    limited = physics.model.jnt_limited == 1          # every cheetah joint has one DoF
+    lower, upper = physics.model.jnt_range[limited].T
+    physics.data.qpos[limited] = random.uniform(lower, upper)
+    physics.step(nstep=200)                          # settle, as dm_control and URLB do
+    physics.data.time = 0
+
+
+def humanoid_initialize(physics, random: np.random.RandomState) -> None:
+    from dm_control.suite.utils import randomizers
+    while True:                                      # a configuration without contacts
+        randomizers.randomize_limited_and_rotational_joints(physics, random)
+        physics.after_reset()
+        if physics.data.ncon == 0:
+            return
 
 
 @dataclass(frozen=True)
@@ -180,6 +289,20 @@ TASKS: Dict[Tuple[str, str], TaskDef] = {
                                    quadruped_initialize, "dm_control", QUADRUPED_WALK_SPEED),
     ("quadruped", "run"): TaskDef("quadruped", "run", quadruped_run_reward,
                                   quadruped_initialize, "dm_control", QUADRUPED_RUN_SPEED),
+    ("cheetah", "run"): TaskDef("cheetah", "run", cheetah_run_reward, cheetah_initialize,
+                                "dm_control", CHEETAH_RUN_SPEED),
+    ("cheetah", "run_backward"): TaskDef("cheetah", "run_backward", cheetah_run_backward_reward,
+                                         cheetah_initialize, "URLB", CHEETAH_RUN_SPEED),
+    ("cheetah", "flip"): TaskDef("cheetah", "flip", cheetah_flip_reward, cheetah_initialize,
+                                 "URLB"),
+    ("cheetah", "flip_backward"): TaskDef("cheetah", "flip_backward", cheetah_flip_backward_reward,
+                                          cheetah_initialize, "URLB"),
+    ("humanoid", "stand"): TaskDef("humanoid", "stand", humanoid_stand_reward, humanoid_initialize,
+                                   "dm_control"),
+    ("humanoid", "walk"): TaskDef("humanoid", "walk", humanoid_walk_reward, humanoid_initialize,
+                                  "dm_control", HUMANOID_WALK_SPEED),
+    ("humanoid", "run"): TaskDef("humanoid", "run", humanoid_run_reward, humanoid_initialize,
+                                 "dm_control", HUMANOID_RUN_SPEED),
 }
 
 

@@ -204,3 +204,25 @@ def test_state_only_mode_renders_nothing():
     env.close()
     with pytest.raises(ValueError, match="obs_state=True"):
         make_env("walker_mass", "walk", 2, pixels=False)
+
+
+@pytest.mark.parametrize("suite", ["quadruped_mass", "walker_mass", "cheetah_torso_length",
+                                   "walker_humanoid"])
+def test_unit_actions_reach_the_ends_of_each_ctrlrange(suite):
+    """URLB / official: [-1, 1] maps linearly onto each actuator's ctrlrange (issue 9, item 11)."""
+    spec = get_suite(suite)
+    eid = spec.all_ids[-1]
+    env = make_env(suite, spec.pretrain_task, eid, pixels=False, obs_state=True, episode_frames=8)
+    lo, hi = env.physics.model.actuator_ctrlrange.T
+    if suite == "quadruped_mass":      # the quadruped's ranges are not all [-1, 1]
+        assert {(a, b) for a, b in zip(lo.round(3), hi.round(3))} == \
+            {(-1.0, 1.0), (-1.0, 1.1), (-0.8, 0.8)}
+    env.reset(seed=0)
+    n = env.projector.native_dim
+    for value, target in ((1.0, hi), (-1.0, lo), (0.0, (lo + hi) / 2)):
+        env.step(np.full(env.action_space.shape, value, np.float32))
+        np.testing.assert_allclose(env.physics.data.ctrl, target, atol=1e-12)
+    a = np.random.default_rng(0).uniform(-1, 1, env.action_space.shape)
+    env.step(a)
+    np.testing.assert_allclose(env.physics.data.ctrl, lo + (a[:n] + 1) * (hi - lo) / 2, atol=1e-12)
+    env.close()

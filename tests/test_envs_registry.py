@@ -44,8 +44,10 @@ def test_tasks_cameras_and_robosuite_entries():
         assert [s.embodiment(i).robot for i in s.train_ids] == ["Panda", "IIWA", "Kinova3"]
         assert [s.embodiment(i).robot for i in s.unseen_ids] == ["Jaco"]
         assert s.unseen_ids == [3]
-    assert set(list_suites("dmc")) == set(TABLE)
-    assert len(list_suites()) == 6
+    dmc = set(TABLE) | {"walker_length", "cheetah_torso_length", "walker_cheetah",
+                        "walker_humanoid"}
+    assert dmc <= set(list_suites("dmc"))          # other kinds (A1, ...) may add suites of their own
+    assert {"robosuite_door", "robosuite_lift", "robosuite_peg_in_hole"} <= set(list_suites())
 
 
 def test_action_projector_two_sizes():

@@ -169,12 +169,20 @@ def test_env_reward_is_the_task_reward_summed_over_repeats(suite, task, fn):
     env.close()
 
 
-@pytest.mark.parametrize("suite,domain,task", [("walker_mass", "walker", "walk"),
-                                               ("quadruped_mass", "quadruped", "run")])
-def test_initial_states_and_steps_are_dm_controls(suite, domain, task):
+@pytest.mark.parametrize("suite,eid,task,domain,dm_task", [
+    ("walker_mass", 2, "walk", "walker", "walk"),                       # scale 1.0
+    ("quadruped_mass", 2, "run", "quadruped", "run"),                   # ctrlrange is not [-1, 1]
+    ("walker_cheetah", 5, "walker_stand+cheetah_run", "cheetah", "run"),  # cheetah of mass 1.0
+    ("walker_humanoid", 1, "walker_stand+humanoid_walk", "humanoid", "walk"),
+])
+def test_initial_states_and_steps_are_dm_controls(suite, eid, task, domain, dm_task):
+    """Same seed, same actions: our env and dm_control's own task, with URLB's action scaling
+    (``action_scale.Wrapper(-1, 1)``), agree on states and rewards."""
     from dm_control import suite as dm_suite
-    env = make_env(suite, task, 2, pixels=False, obs_state=True, action_repeat=1)   # scale 1.0
-    ref = dm_suite.load(domain, task, task_kwargs={"random": 11})
+    from dm_control.suite.wrappers import action_scale
+    env = make_env(suite, task, eid, pixels=False, obs_state=True, action_repeat=1)
+    ref = action_scale.Wrapper(dm_suite.load(domain, dm_task, task_kwargs={"random": 11}),
+                               minimum=-1.0, maximum=1.0)
     for _ in range(2):                                                  # two episodes in a row
         ref.reset()
         env.reset(seed=11) if _ == 0 else env.reset()
@@ -184,7 +192,117 @@ def test_initial_states_and_steps_are_dm_controls(suite, domain, task):
     for _ in range(3):       # same actions: same physics and the suite's own reward
         a = rng.uniform(-1, 1, env.action_space.shape)
         _, r, *_ = env.step(a)
-        ts = ref.step(a)
+        ts = ref.step(a[:env.projector.native_dim])
         assert r == pytest.approx(ts.reward, abs=1e-12)
         np.testing.assert_allclose(env.physics.data.qpos, ref.physics.data.qpos, atol=1e-12)
     env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Cheetah (dm_control run, URLB run_backward / flip / flip_backward) and humanoid (dm_control)
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def cheetah_physics():
+    env = make_env("walker_cheetah", "walker_stand+cheetah_run", 5)     # cheetah of mass 1.0
+    yield env.physics
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def humanoid_physics():
+    env = make_env("walker_humanoid", "walker_stand+humanoid_stand", 1)
+    yield env.physics
+    env.close()
+
+
+def _set_cheetah(physics, z=0.0, pitch=0.0, vx=0.0, wy=0.0):
+    with physics.reset_context():
+        physics.named.data.qpos["rootz"] = z
+        physics.named.data.qpos["rooty"] = pitch
+        physics.named.data.qvel["rootx"] = vx
+        physics.named.data.qvel["rooty"] = wy
+
+
+def _cheetah_formula(physics, task):
+    m, d = physics.model, physics.data
+    if task.startswith("flip"):
+        value, target = d.subtree_angmom[m.name2id("torso", "body"), 1], 5.0
+    else:
+        value, target = d.sensordata[m.sensor_adr[m.name2id("torso_subtreelinvel", "sensor")]], 10.0
+    if task.endswith("backward"):
+        value = -value
+    return tol(value, (target, INF), margin=target, value_at_margin=0, sigmoid="linear")
+
+
+CHEETAH_FNS = {"run": tasks.cheetah_run_reward, "run_backward": tasks.cheetah_run_backward_reward,
+               "flip": tasks.cheetah_flip_reward, "flip_backward": tasks.cheetah_flip_backward_reward}
+CHEETAH_STATES = [dict(), dict(vx=4.0), dict(vx=12.0), dict(vx=-6.0, wy=1.0), dict(wy=3.0),
+                  dict(wy=-0.8, pitch=0.5), dict(vx=-15.0, wy=-9.0), dict(vx=7.0, wy=6.0)]
+
+
+@pytest.mark.parametrize("task", sorted(CHEETAH_FNS))
+def test_cheetah_rewards_match_formula_and_dm_control(cheetah_physics, task):
+    from dm_control.suite import cheetah as dm_cheetah
+    values = []
+    for st in CHEETAH_STATES:
+        _set_cheetah(cheetah_physics, **st)
+        ours = CHEETAH_FNS[task](cheetah_physics)
+        assert ours == pytest.approx(_cheetah_formula(cheetah_physics, task), abs=1e-12)
+        if task == "run":
+            assert ours == pytest.approx(dm_cheetah.Cheetah(random=0).get_reward(cheetah_physics),
+                                         abs=1e-12)
+        values.append(ours)
+    assert len(set(np.round(values, 9))) > 2          # the states really differ in reward
+
+
+def test_cheetah_known_values(cheetah_physics):
+    _set_cheetah(cheetah_physics)                                         # at rest: 0 everywhere
+    assert all(fn(cheetah_physics) == pytest.approx(0.0, abs=1e-9) for fn in CHEETAH_FNS.values())
+    _set_cheetah(cheetah_physics, vx=5.0)                                 # half the run speed
+    assert tasks.cheetah_com_velocity(cheetah_physics) == pytest.approx(5.0, rel=1e-6)
+    assert tasks.cheetah_run_reward(cheetah_physics) == pytest.approx(0.5, abs=1e-6)
+    assert tasks.cheetah_run_backward_reward(cheetah_physics) == pytest.approx(0.0, abs=1e-9)
+    _set_cheetah(cheetah_physics, vx=-10.0)
+    assert tasks.cheetah_run_backward_reward(cheetah_physics) == pytest.approx(1.0, abs=1e-6)
+    _set_cheetah(cheetah_physics, wy=-1.0)                                # spinning backwards
+    L = tasks.cheetah_angular_momentum(cheetah_physics)
+    assert -5 < L < 0
+    assert tasks.cheetah_flip_backward_reward(cheetah_physics) == pytest.approx(-L / 5, abs=1e-9)
+    assert tasks.cheetah_flip_reward(cheetah_physics) == pytest.approx(0.0, abs=1e-9)
+
+
+def _set_humanoid(physics, z=1.5, quat=(1, 0, 0, 0), vx=0.0, vy=0.0, ctrl=0.0):
+    with physics.reset_context():
+        physics.named.data.qpos["root"][:3] = (0, 0, z)
+        physics.named.data.qpos["root"][3:] = np.asarray(quat, float) / np.linalg.norm(quat)
+        physics.named.data.qvel["root"][:2] = (vx, vy)
+    physics.data.ctrl[:] = ctrl
+
+
+HUMANOID_STATES = [dict(), dict(z=1.3, vx=0.5, ctrl=0.3), dict(z=0.6, quat=(0.7, 0.7, 0, 0)),
+                   dict(vx=3.0, vy=4.0, ctrl=-0.8), dict(z=1.4, quat=(0.95, 0, 0.3, 0), vx=1.2),
+                   dict(z=1.7, vx=12.0, ctrl=np.linspace(-1, 1, 21))]
+
+
+@pytest.mark.parametrize("task,speed", [("stand", 0), ("walk", 1), ("run", 10)])
+def test_humanoid_rewards_match_dm_control(humanoid_physics, task, speed):
+    from dm_control.suite import humanoid as dm_humanoid
+    fn = {"stand": tasks.humanoid_stand_reward, "walk": tasks.humanoid_walk_reward,
+          "run": tasks.humanoid_run_reward}[task]
+    ref = dm_humanoid.Humanoid(move_speed=speed, pure_state=False, random=0)
+    values = []
+    for st in HUMANOID_STATES:
+        _set_humanoid(humanoid_physics, **st)
+        ours = fn(humanoid_physics)
+        assert ours == pytest.approx(ref.get_reward(humanoid_physics), abs=1e-12)
+        values.append(ours)
+    assert len(set(np.round(values, 9))) > 2
+
+
+def test_humanoid_known_values(humanoid_physics):
+    _set_humanoid(humanoid_physics, z=1.5)                # upright, head above 1.4, still, no control
+    assert tasks.humanoid_head_height(humanoid_physics) > 1.4
+    assert tasks.humanoid_stand_reward(humanoid_physics) == pytest.approx(1.0)
+    assert tasks.humanoid_walk_reward(humanoid_physics) == pytest.approx(1 / 6)
+    _set_humanoid(humanoid_physics, z=1.5, ctrl=1.0)      # full control: small_control = 4/5
+    assert tasks.humanoid_stand_reward(humanoid_physics) == pytest.approx(0.8)
