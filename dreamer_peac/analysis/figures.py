@@ -43,7 +43,8 @@ def plot_aggregates(points: Mapping, cis: Mapping, path: Path, title: str, raw: 
     names = list(RAW_METRICS if raw else METRICS)
     row_height = max(0.45, 1.5 / len(labels))
     height = row_height * len(labels)
-    fig, _ = plot_utils.plot_interval_estimates(pts, ivs, metric_names=names, algorithms=labels,
+    # rliable draws the first algorithm at the bottom: reversed, the paper's order reads top-down
+    fig, _ = plot_utils.plot_interval_estimates(pts, ivs, metric_names=names, algorithms=labels[::-1],
                                                 xlabel="Return" if raw else "Expert Normalized Score",
                                                 row_height=row_height, xlabel_y_coordinate=-0.55 / height)
     fig.suptitle(title, y=1 + 0.6 / height, fontsize="x-large")

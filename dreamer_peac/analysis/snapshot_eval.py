@@ -8,7 +8,7 @@ from ..config import ConfigError, config_from_dict
 
 
 def load_agent(path: str, task: Optional[str] = None):
-    """-> (agent, cfg, suite, make_env, device) for a snapshot or checkpoint file."""
+    """-> (agent, cfg, suite, make_env, device, state) for a snapshot or checkpoint file."""
     import envs
 
     from ..agent import Agent
@@ -34,17 +34,23 @@ def load_agent(path: str, task: Optional[str] = None):
     return agent, cfg, suite, make_env, device, state
 
 
-def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_dir: Optional[str] = None,
-                  task: Optional[str] = None) -> Path:
+def _open(path: str, embodiments: str, episodes: int, task: Optional[str] = None):
+    """Check the episode count, pick the render backend, load the agent and resolve the embodiments:
+    -> load_agent's tuple + the embodiment ids."""
     from envs.rendering import ensure_backend
 
+    if episodes <= 0:
+        raise ConfigError(f"episodes must be > 0, got {episodes}")
+    ensure_backend(log=print)
+    loaded = load_agent(path, task)
+    return loaded + (loaded[2].resolve_ids(embodiments),)
+
+
+def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_dir: Optional[str] = None,
+                  task: Optional[str] = None) -> Path:
     from ..evaluate import append_records, evaluate
 
-    if episodes <= 0:
-        raise ConfigError(f"--episodes must be > 0, got {episodes}")
-    ensure_backend(log=print)
-    agent, cfg, suite, make_env, device, state = load_agent(path, task)
-    ids = suite.resolve_ids(embodiments)
+    agent, cfg, suite, make_env, device, state, ids = _open(path, embodiments, episodes, task)
     out = Path(out_dir) if out_dir else Path(path).parent.parent / f"eval-{Path(path).stem}"
     out.mkdir(parents=True, exist_ok=True)
     for name in ("eval.jsonl", "eval.csv"):
@@ -61,15 +67,9 @@ def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_di
 
 def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out_dir: Optional[str] = None,
                   deter_only: bool = False, max_steps: Optional[int] = None, perplexity: float = 30.0) -> dict:
-    from envs.rendering import ensure_backend
-
     from .tsne import collect_features, tsne_from_features
 
-    if episodes <= 0:
-        raise ConfigError(f"episodes must be > 0, got {episodes}")
-    ensure_backend(log=print)
-    agent, cfg, suite, make_env, device, state = load_agent(path)
-    ids = suite.resolve_ids(embodiments)
+    agent, cfg, suite, make_env, device, state, ids = _open(path, embodiments, episodes)
     out = Path(out_dir) if out_dir else Path(path).parent.parent / f"tsne-{Path(path).stem}-{embodiments}"
     from ..driver import acting_threads
 
