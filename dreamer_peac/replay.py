@@ -323,7 +323,8 @@ class Replay:
             return bool(len(self._windows(length)[0]))
 
     def sample(self, batch: int, length: int) -> Dict[str, np.ndarray]:
-        """`batch` windows of `length` steps, uniform over all windows inside committed episodes."""
+        """`batch` windows of `length` steps, uniform over all windows inside committed episodes;
+        `is_first[:, 0]` is True in every window."""
         with self._lock:
             starts, counts, cum = self._windows(length)
             if not len(starts):
@@ -336,7 +337,11 @@ class Replay:
             ep = np.searchsorted(cum, r, side="right")
             first = starts[ep] + r - (cum[ep] - counts[ep])
             idx = first[:, None] + np.arange(length)[None, :]
-            return {k: np.asarray(arr[idx]) for k, arr in self._arrays.items()}
+            out = {k: np.asarray(arr[idx]) for k, arr in self._arrays.items()}
+        # Every window starts a sequence: the RSSM resets there and the window's first action (which led
+        # into it from outside) is masked, as the official replay (CEURL dreamer_replay.py:139-140).
+        out["is_first"][:, 0] = True
+        return out
 
     def dataset(self, batch: int, length: int, device="cpu", prefetch: int = 2) -> "Prefetcher":
         """An iterator of torch batches (B, T, ...) sampled by a background thread."""

@@ -42,7 +42,9 @@ def check_windows(batch, length):
     assert (ep == ep[:, :1]).all(), "a window crosses an episode boundary"
     assert (w == w[:, :1]).all(), "a window mixes workers"
     assert (np.diff(t, axis=1) == 1).all(), "a window is not contiguous"
-    np.testing.assert_array_equal(batch["is_first"], t == 0)
+    first = t == 0
+    first[:, 0] = True                      # every window starts a sequence (official replay)
+    np.testing.assert_array_equal(batch["is_first"], first)
     np.testing.assert_array_equal(batch["image"][:, :, 0, 0, 0], pixel(ep, t))
     np.testing.assert_array_equal(batch["action"][..., 0], ep)
     np.testing.assert_array_equal(batch["embodiment_id"], w % 2)
@@ -89,6 +91,17 @@ def test_window_from_episode_start_has_is_first_only_at_zero(tmp_path):
     np.testing.assert_array_equal(batch["t"], np.tile(np.arange(10), (50, 1)))
 
 
+def test_every_window_starts_with_is_first(tmp_path):
+    """Official dreamer_replay.py:139-140: a sampled chunk is a sequence start (the RSSM resets and the
+    action that led into the window is masked), also where the window starts mid-episode."""
+    replay = Replay(tmp_path, SPEC, capacity=100, seed=0)
+    add_episode(replay, 0, 30)
+    replay.flush()
+    batch = replay.sample(64, 5)
+    assert (batch["t"][:, 0] > 0).any()                      # some windows start mid-episode
+    assert batch["is_first"][:, 0].all() and not batch["is_first"][:, 1:].any()
+
+
 def test_not_ready_and_short_episodes_are_never_sampled(tmp_path):
     replay = Replay(tmp_path, SPEC, capacity=100, seed=0)
     assert not replay.ready(1)
@@ -133,7 +146,8 @@ def test_episode_longer_than_buffer_is_committed_in_fragments(tmp_path):
     assert len(replay) == 40 and replay.num_episodes == 3        # 16 + 16 + 8
     batch = replay.sample(100, 16)
     assert (np.diff(batch["t"], axis=1) == 1).all()
-    assert batch["is_first"].sum() == (batch["t"][:, 0] == 0).sum()
+    # fragments are not episode starts: is_first only where every window starts (column 0)
+    assert batch["is_first"][:, 0].all() and not batch["is_first"][:, 1:].any()
 
 
 def test_reopen_after_restart_gives_same_state_and_samples(tmp_path):
