@@ -27,7 +27,7 @@ row (see runs.VARIANTS).
 from __future__ import annotations
 
 import functools
-from typing import Dict, Sequence, Tuple
+from typing import Dict, Tuple
 
 from .runs import VARIANTS
 
@@ -42,7 +42,6 @@ PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
                    ("lbs_context", "LBS-Context"), ("peac_lbs", "PEAC-LBS"), ("peac", "PEAC"))),
     (OTHER, (("dreamer", "DreamerV2"),)),
 )
-GROUPS = tuple(g for g, _ in PAPER_LAYOUT)
 _POSITION: Dict[str, Tuple[int, int]] = {m: (gi, mi) for gi, (_, ms) in enumerate(PAPER_LAYOUT)
                                          for mi, (m, _) in enumerate(ms)}
 _TABLE_NAME: Dict[str, str] = {m: name for _, ms in PAPER_LAYOUT for m, name in ms}
@@ -109,10 +108,3 @@ def task_label(suite: str, task: str) -> str:
 def task_slug(suite: str, task: str) -> str:
     return f"{suite}__{task}".replace("/", "_").replace(" ", "_")
 
-
-def layout_rows(arms: Sequence[Tuple[str, str]]) -> Dict[str, list]:
-    """{group: [arms in paper order]} for the groups that have arms, in the paper's group order."""
-    out: Dict[str, list] = {}
-    for arm in sort_arms(arms):
-        out.setdefault(arm_group(arm), []).append(arm)
-    return out
