@@ -230,7 +230,7 @@ class Config:
 SHAPE_KEYS = (
     "preset", "model.obs", "model.rssm", "model.encoder", "model.decoder", "model.head_layers",
     "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
-    "method.skill_units", "method.diayn_units", "env.suite", "env.image_size", "env.obs_state", "phase",
+    "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant", "env.suite", "env.image_size", "env.obs_state", "phase",
 )
 
 
