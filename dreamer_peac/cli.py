@@ -73,7 +73,7 @@ def cmd_sweep(args) -> int:
             raise ConfigError(f"sweep needs {key}=a,b (e.g. methods=peac_lbs,lbs suites=walker_mass)")
     opts = SweepOptions(root=args.root, address=args.address, gpus_per_run=args.gpus_per_run,
                         cpus_per_run=args.cpus_per_run, retries=args.retries, dry_run=args.dry_run,
-                        refresh_s=args.refresh, report=not args.no_report)
+                        refresh_s=args.refresh, report=not args.no_report, report_reps=args.reps)
     return run_sweep(lists["methods"], lists["suites"], int_list("seeds", lists.get("seeds", ["0"])),
                      tasks=lists.get("tasks"), overrides=rest, finetune_overrides=ft, opts=opts)
 
@@ -153,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--refresh", type=float, default=10.0, help="seconds between table refreshes")
     sp.add_argument("--dry-run", action="store_true", help="print the graph (runs, dependencies, resources)")
     sp.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    sp.add_argument("--reps", type=int, default=2000, help="bootstrap replicates of the report's intervals")
     sp = sub.add_parser("eval", help="evaluate a snapshot or checkpoint on chosen embodiments")
     sp.add_argument("--snapshot", required=True)
     sp.add_argument("--embodiments", default="all", help="train | unseen | all | ids like 0,3")

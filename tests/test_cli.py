@@ -74,6 +74,6 @@ def _imports(path: Path):
             yield node.module or ""
 
 
-@pytest.mark.parametrize("module", ["protocol.py", "phases.py", "rundir.py"])
+@pytest.mark.parametrize("module", ["protocol.py", "phases.py", "rundir.py", "sweep.py"])
 def test_only_the_cli_imports_the_cli(module):
     assert "cli" not in set(_imports(PKG / module)), f"{module} imports cli.py (move shared code to phases.py)"
