@@ -191,6 +191,8 @@ class TrainConfig:
     precision: str = "auto"          # auto | fp32 | bf16 | fp16   (auto: bf16 on cuda if supported)
     compile: bool = False
     threads: int = 0                 # torch CPU threads; 0 keeps torch's default
+    async_collect: bool = False      # the vector-env workers step and render while the learner updates
+                                     # (needs env.parallel=true); same update/frame ratio (dreamer_peac/driver.py)
 
 
 @dataclass

@@ -8,6 +8,13 @@ each (the official code advances the embodiment id by one at every reset). Two l
 
 Steps follow the DreamerV2 convention of docs/contracts.md: the record for step t holds obs_t, the
 action that led to it, the reward received on arriving, and `is_first`.
+
+A step is split in two, `Collector.act` (policy on obs_t, records of obs_t, actions sent) and
+`Collector.observe` (obs_t+1 back, finished episodes reset), so that the trainer can run its updates in
+between. With `overlap=True` (train.async_collect) the vector-env workers step and render during those
+updates; otherwise the step runs inside `observe`. Nothing else differs: the policy runs in the
+learner process on the learner's current weights (no copy to refresh), the updates due after a step
+run before the next policy step, and every update sees the same committed replay in both modes.
 """
 from __future__ import annotations
 
@@ -50,10 +57,16 @@ def obs_to_torch(obs: Dict[str, np.ndarray], is_first: np.ndarray, device: torch
 class EnvSlots:
     """B slots of embodiment envs behind one batched interface (obs dicts of (B, ...) arrays)."""
 
-    def __init__(self, make_env: MakeEnv, slots: Sequence[Sequence[int]], seed: int, parallel: bool = False):
+    def __init__(self, make_env: MakeEnv, slots: Sequence[Sequence[int]], seed: int, parallel: bool = False,
+                 overlap: bool = False):
+        if overlap and not parallel:
+            raise ValueError("overlapped steps (train.async_collect=true) need worker processes: set "
+                             "env.parallel=true")
         self.slots = [list(s) for s in slots]
         self.seed = seed
         self.parallel = parallel
+        self.overlap = overlap
+        self._actions: Optional[np.ndarray] = None  # sent by step_async, not yet collected
         self.episodes = [0] * len(self.slots)  # episodes started per slot (drives round-robin and seeds)
         if parallel:
             from envs.vector import VectorEnv
@@ -98,8 +111,25 @@ class EnvSlots:
 
     def step(self, actions: np.ndarray):
         """-> obs (B, ...), reward (B,), done (B,) for a batch of actions (B, A)."""
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Hands a batch of actions (B, A) over. With overlap the workers start stepping now; otherwise
+        the step runs in `step_wait`."""
+        if self._actions is not None:
+            raise RuntimeError("step_async() while a step is in flight: call step_wait() first")
+        self._actions = np.asarray(actions)
+        if self.overlap:
+            self.vector.step_async(self._actions)
+
+    def step_wait(self):
+        """-> obs (B, ...), reward (B,), done (B,) of the actions given to `step_async`."""
+        actions, self._actions = self._actions, None
+        if actions is None:
+            raise RuntimeError("step_wait() without a step_async()")
         if self.parallel:
-            obs, reward, term, trunc, _ = self.vector.step(actions)
+            obs, reward, term, trunc, _ = self.vector.step_wait() if self.overlap else self.vector.step(actions)
             return obs, np.asarray(reward, np.float32), np.logical_or(term, trunc)
         outs = [self._env(i).step(actions[i]) for i in range(self.size)]
         obs = stack([o[0] for o in outs])
@@ -132,9 +162,10 @@ def stack(items: List[Dict[str, np.ndarray]]) -> Dict[str, np.ndarray]:
 class Collector:
     """Steps EnvSlots with a policy and emits one replay record per slot and step.
 
-    `step(policy_fn)` advances every slot by one agent step and returns the records as (slot, dict)
-    pairs of unbatched numpy (a slot whose episode ended also gets a record of its final obs), and
-    the episodes that finished (slot, embodiment id, return, length).
+    `act(policy_fn)` runs the policy on obs_t, hands the actions to the slots and returns the records
+    of obs_t as (slot, dict) pairs of unbatched numpy; `observe()` takes obs_t+1 and returns the
+    records of the episodes that ended there (their final obs) and those episodes (slot, embodiment
+    id, return, length), whose slots it resets. `step(policy_fn)` is the two in a row.
     """
 
     def __init__(self, slots: EnvSlots, act_dim: int, device: torch.device):
@@ -149,6 +180,7 @@ class Collector:
         self.is_first = np.ones(B, bool)
         self.ep_return = np.zeros(B, np.float64)
         self.ep_length = np.zeros(B, np.int64)
+        self._out: Optional[Dict[str, np.ndarray]] = None  # the policy's outputs of the step in flight
 
     def begin(self) -> None:
         """Start fresh episodes in every slot (at run start and after a resume)."""
@@ -161,7 +193,14 @@ class Collector:
         self.ep_length[:] = 0
 
     def step(self, policy_fn):
-        """policy_fn(obs_torch, state) -> (out dict of tensors (B, ...), state)."""
+        records = self.act(policy_fn)
+        more, finished = self.observe()
+        return records + more, finished
+
+    def act(self, policy_fn):
+        """policy_fn(obs_torch, state) -> (out dict of tensors (B, ...), state). -> records of obs_t."""
+        if self._out is not None:
+            raise RuntimeError("act() twice without observe()")
         obs_t = obs_to_torch(self.obs, self.is_first, self.device)
         with acting_threads(self.device):
             out, self.state = policy_fn(obs_t, self.state)
@@ -177,7 +216,18 @@ class Collector:
             rec["reward"] = np.float32(self.prev_reward[i])
             rec["is_first"] = bool(self.is_first[i])
             records.append((i, rec))
-        obs, reward, done = self.slots.step(action)
+        self.slots.step_async(action)
+        self._out = out_np
+        return records
+
+    def observe(self):
+        """-> (records of final obs, finished episodes) once the step sent by `act` is done."""
+        if self._out is None:
+            raise RuntimeError("observe() without act()")
+        out_np, self._out = self._out, None
+        action = out_np["action"].astype(np.float32)
+        obs, reward, done = self.slots.step_wait()
+        records = []
         self.ep_return += reward
         self.ep_length += 1
         finished = []

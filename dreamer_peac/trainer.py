@@ -4,6 +4,10 @@
         ^                                             |
         +------------- agent.policy <-----------------+
 
+One iteration: the policy acts on obs_t (its records go to replay), the updates due at the new frame
+count run, then obs_t+1 is taken. With train.async_collect the vector-env workers step and render
+during those updates (dreamer_peac/driver.py); the schedule and the data are the same either way.
+
 Callbacks on the way: the logger (metrics.jsonl, TensorBoard, wandb), periodic evaluation,
 snapshots at fixed frames, and checkpoints (every N minutes and at snapshot frames, written at
 episode boundaries so that the replay and the counters agree).
@@ -146,8 +150,12 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
     from .rundir import truncate_jsonl
 
     run_dir = Path(run_dir)
+    if cfg.train.async_collect and not cfg.env.parallel:
+        raise ConfigError("train.async_collect=true steps the envs in worker processes while the learner "
+                          "updates: set env.parallel=true as well")
     logger = Logger(run_dir, cfg.logger, to_dict(cfg))
     say = log or logger.log_text
+    slots = None
     try:
         suite = envs.get_suite(cfg.env.suite)
         if cfg.phase == "pretrain" and cfg.env.task not in suite.tasks:
@@ -207,7 +215,8 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
         from .driver import Collector, EnvSlots
 
-        slots = EnvSlots(make_env, slots_ids, seed=cfg.seed, parallel=cfg.env.parallel)
+        slots = EnvSlots(make_env, slots_ids, seed=cfg.seed, parallel=cfg.env.parallel,
+                         overlap=cfg.train.async_collect)
         slots.episodes = list(counters.episodes)
         collector = Collector(slots, act_dim, device)
         collector.begin()
@@ -216,6 +225,9 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
         t = cfg.train
         step_frames = slots.size * cfg.env.action_repeat
+        if t.async_collect:
+            say(f"asynchronous collection: {slots.size} env workers step while the learner updates "
+                f"({step_frames / t.train_every:g} updates per {step_frames}-frame vector step)")
         progress = Progress(t.frames, counters.frames, cfg.logger.progress)
         metrics = MetricMean()
         dataset = None
@@ -237,25 +249,26 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
         def save_checkpoint():
             replay.flush()  # commit the episodes that just ended (a new one starts with is_first)
+            # a slot whose episode was only reset (nothing recorded yet) starts that same episode (same
+            # seed, same embodiment) again on resume, as the run would have gone on without the stop
+            episodes = [n - int(first) for n, first in zip(slots.episodes, collector.is_first)]
             state = dict(version=CKPT_VERSION, config=to_dict(cfg), agent=agent.state_dict(),
                          replay=replay.state_dict(), rng=capture_rng(),
-                         counters=dict(vars(counters), episodes=list(slots.episodes)))
+                         counters=dict(vars(counters), episodes=episodes))
             ckpt.save(state, counters.frames)
+
+        def add_records(records) -> None:
+            for slot, rec in records:
+                replay.add({k: rec[k] for k in spec}, worker=slot)
 
         seed_mode = seed_action_mode(cfg)
         while counters.frames < t.frames:
             mode = seed_mode if counters.frames < t.seed_frames else "explore"
-            records, finished = collector.step(lambda o, s: agent.policy(o, s, mode))
-            for slot, rec in records:
-                replay.add({k: rec[k] for k in spec}, worker=slot)
+            add_records(collector.act(lambda o, s: agent.policy(o, s, mode)))  # obs_t; the step is sent
             counters.frames += step_frames
-            for ep in finished:
-                counters.last_return = ep["ret"]
-                if not reward_free:
-                    metrics.add({"episode/return": torch.tensor(ep["ret"]),
-                                 f"episode/return_e{ep['embodiment_id']}": torch.tensor(ep["ret"])})
-                metrics.add({"episode/length": torch.tensor(float(ep["length"]))})
 
+            # the updates due at the new frame count (with async_collect the env steps meanwhile); they
+            # see the replay committed so far, which the final obs of the step in flight cannot change
             if counters.frames >= t.seed_frames and replay.ready(t.batch_length):
                 if dataset is None:
                     dataset = replay.dataset(t.batch_size, t.batch_length, device, prefetch=t.prefetch)
@@ -267,6 +280,17 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
                         raise RunError(f"stopped at frame {counters.frames}: {exc}. The last good checkpoint "
                                        f"in {run_dir / 'checkpoints'} is untouched.") from None
                     counters.updates += 1
+
+            tic = time.perf_counter()
+            records, finished = collector.observe()  # obs_t+1; finished slots are reset
+            metrics.add({"time/env_wait_ms": torch.tensor(1000 * (time.perf_counter() - tic))})
+            add_records(records)
+            for ep in finished:
+                counters.last_return = ep["ret"]
+                if not reward_free:
+                    metrics.add({"episode/return": torch.tensor(ep["ret"]),
+                                 f"episode/return_e{ep['embodiment_id']}": torch.tensor(ep["ret"])})
+                metrics.add({"episode/length": torch.tensor(float(ep["length"]))})
 
             for frame in t.snapshot_frames:
                 if counters.frames >= frame and frame not in counters.snapshots_done:
@@ -305,10 +329,11 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         save_checkpoint()
         progress.close()
         say(f"done: {counters.frames} frames, {counters.updates} updates; run folder {run_dir}")
-        slots.close()
         replay.close()
         return {k: float(v) for k, v in out.items() if torch.is_tensor(v) and v.ndim == 0}
     finally:
+        if slots is not None:
+            slots.close()  # also on an error: no worker is left behind (a step in flight is drained)
         logger.close()
 
 

@@ -11,6 +11,10 @@ No auto-reset: a worker whose episode ended stays ended until the caller resets 
 
 ``copy=True`` (default, as gymnasium's AsyncVectorEnv) returns a fresh image batch each call;
 ``copy=False`` returns the shared array itself, valid until the next ``step``/``reset`` call.
+
+``step_async(actions)`` / ``step_wait()`` split a step in two, so that the caller can compute (e.g. a
+learner update) while the workers step and render. With ``copy=False`` the shared array is being
+written while a step is in flight.
 """
 from __future__ import annotations
 
@@ -104,6 +108,7 @@ class VectorEnv:
         self.num_envs = len(env_fns)
         self.copy = bool(copy)
         self._closed = False
+        self._pending = False     # a step_async() whose results step_wait() has not collected
         self._shm = None
         ctx = mp.get_context(start_method)
         self._conns, self._procs = [], []
@@ -157,6 +162,10 @@ class VectorEnv:
             raise VectorEnvError("env worker(s) failed:\n" + "\n".join(errors))
         return results
 
+    def _check_idle(self, name: str) -> None:
+        if self._pending:
+            raise RuntimeError(f"{name}() while a step_async() is in flight: call step_wait() first")
+
     def _batch(self) -> Dict[str, np.ndarray]:
         out = {}
         if self._images is not None:
@@ -170,6 +179,7 @@ class VectorEnv:
               mask: Optional[Sequence[bool]] = None):
         """Resets the workers in ``mask`` (default all). Returns (obs batch, infos); workers not in
         the mask keep their last observation and get an empty info."""
+        self._check_idle("reset")
         seeds = [None] * self.num_envs if seeds is None else list(seeds)
         if len(seeds) != self.num_envs:
             raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}")
@@ -188,6 +198,7 @@ class VectorEnv:
         """Resets worker ``i``. Returns that env's (obs, info), obs with its own image copy."""
         if not 0 <= i < self.num_envs:
             raise ValueError(f"worker index {i} out of range 0..{self.num_envs - 1}")
+        self._check_idle("reset_one")
         self._conns[i].send(("reset", None if seed is None else int(seed)))
         rest, info = self._recv_all([i])[0]
         self._rest[i] = rest
@@ -196,11 +207,25 @@ class VectorEnv:
         return obs, info
 
     def step(self, actions):
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions) -> None:
+        """Sends one step to every worker and returns at once: the workers step (and render) while
+        the caller computes. ``step_wait()`` collects the results; nothing else may be called between."""
+        self._check_idle("step_async")
         actions = np.asarray(actions)
         if actions.shape[0] != self.num_envs:
             raise ValueError(f"expected actions of shape ({self.num_envs}, A), got {actions.shape}")
         for i, c in enumerate(self._conns):
             c.send(("step", actions[i]))
+        self._pending = True
+
+    def step_wait(self):
+        """-> (obs batch, rewards, terminated, truncated, infos) of the step sent by ``step_async``."""
+        if not self._pending:
+            raise RuntimeError("step_wait() without a step_async() in flight")
+        self._pending = False
         results = self._recv_all(range(self.num_envs))
         rewards = np.empty(self.num_envs, np.float64)
         term = np.empty(self.num_envs, bool)
@@ -216,6 +241,14 @@ class VectorEnv:
         if self._closed:
             return
         self._closed = True
+        if self._pending:            # collect the step in flight so that the close replies line up
+            self._pending = False
+            for c, p in zip(self._conns, self._procs):
+                try:
+                    if p.is_alive() and c.poll(10):
+                        c.recv()
+                except (EOFError, OSError):
+                    pass
         for c, p in zip(self._conns, self._procs):
             try:
                 if p.is_alive():
