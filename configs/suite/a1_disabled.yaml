@@ -1,0 +1,7 @@
+# A1-disabled (envs/a1.py): actions at 50 Hz (the issue), so action repeat 1; episodes of 1000 control
+# steps (20 s, the length of Robot Parkour Learning's episodes); "run" is the default fine-tuning task
+# (pre-training is reward-free on its own terrain: flat ground with random obstacles).
+env:
+  task: run
+  episode_frames: 1000
+  action_repeat: 1

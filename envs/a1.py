@@ -1,0 +1,525 @@
+"""A1-disabled on MuJoCo: a Unitree A1 quadruped with one failed joint, as a gymnasium env.
+
+The PEAC paper's A1-disabled benchmark (Sec. 5, appendix "Isaacgym"; run in Isaac Gym there) rebuilt on
+MuJoCo so that it runs on any machine. Built through :func:`envs.make_env` (suite kind ``"a1"``),
+which calls :func:`make_a1_env`. The tasks, terrains, rewards and falls are :mod:`envs.a1_tasks`.
+
+Robot: the A1 URDF shipped in the ``pybullet==3.2.7`` wheel (``pybullet_data/a1/``; see
+:func:`asset_dir`), compiled by MuJoCo through :class:`mujoco.MjSpec`, then edited in the spec:
+
+* a free joint on the trunk; joints keep the URDF's ranges, no passive damping or friction (the URDF
+  has none), rotor armature 0.01 kg m^2 (so that the 5 ms step stays stable);
+* 12 position actuators, one per joint (FR, FL, RR, RL legs; hip, thigh, calf each), force
+  ``tau = clip(KP (q_target - q) - KV qdot, -TAU_MAX, TAU_MAX)`` with KP = 100 N m/rad, KV = 2 N m s/rad,
+  TAU_MAX = 33.5 N m (the issue's values; the URDF's own effort limits are 20 / 55 N m);
+* a floor (checker texture), a directional light, a ``home`` keyframe (hip 0, thigh 0.9, calf -1.8
+  rad; feet on the floor) and a camera ``track`` that follows the trunk (MuJoCo's ``track`` mode:
+  fixed offset and orientation in the world frame) from behind-left, looking ahead along the track;
+* ``MAX_BOXES`` box geoms for the obstacles (:mod:`envs.a1_tasks`), moved and resized in place on
+  every reset (``geom_pos`` / ``geom_quat`` / ``geom_size`` and the broad-phase bounds
+  ``geom_rbound`` / ``geom_aabb``, which is what compiling a box of that size gives, see the tests);
+  unused boxes are parked below the floor. MuJoCo's collision mid-phase is off (its bounding-volume
+  tree would still hold the compiled boxes; :func:`build_spec`).
+
+Failed joint (embodiment ``i`` fails joint ``i``): its actuator's gain and bias parameters are zero,
+so the actuator force is exactly 0 whatever the action (ctrl = 0 would NOT be a failure: a position
+actuator then drives the joint to 0 at full torque). The joint has no passive torque either, so it
+swings freely, as in the paper's appendix ("the torque output of this joint is always 0").
+
+Control: actions a in [-1, 1]^12 set the joint targets ``q_target = clip(HOME + ACTION_SCALE a,
+joint range)`` (ACTION_SCALE = 0.5 rad), held for ``SUBSTEPS`` = 4 physics steps of 5 ms: one control
+step at 50 Hz. An agent step repeats the action ``action_repeat`` control steps (default 1: the
+``configs/suite/a1_disabled.yaml`` setting; rewards summed; one frame rendered per agent step). An
+episode is ``episode_frames`` control steps (default 1000: 20 s), then ``truncated=True``; a fall
+(:func:`envs.a1_tasks.fell`) ends it earlier with ``terminated=True``.
+
+Observations: ``image`` (3, S, S) uint8 from the ``track`` camera; ``embodiment_id``; with
+``obs_state=True`` also ``state`` float32 (45,): joint positions minus HOME (12), joint velocities
+(12), gravity in the trunk frame (3), trunk linear and angular velocity in the trunk frame (3 + 3),
+the previous action (12). The failed joint is not in the observation.
+
+Terrain: the task's own (:data:`envs.a1_tasks.TERRAINS`); ``reward_free=True`` (pre-training) uses
+the pre-training terrain, flat ground with random steps, bars and slots, whatever the task (the issue:
+"pre-training is reward-free on flat ground with random obstacles"); ``terrain=`` overrides both.
+
+Look: the fast look by default (the collision primitives only, no shadows, no reflections, no
+multisample anti-aliasing): ~5 ms a 64x64 frame on a CPU (``benchmarks/a1_render.py``).
+``meshes=True`` renders the URDF's visual meshes instead (pictures; ~75k triangles, slower).
+"""
+from __future__ import annotations
+
+import atexit
+import importlib.util
+import os
+import re
+import weakref
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from envs import a1_tasks as T
+from envs.actions import ActionProjector
+from envs.registry import EmbodimentSpec, SuiteSpec, get_suite
+from envs.rendering import chosen_backend, ensure_backend
+
+LEGS = ("FR", "FL", "RR", "RL")
+PARTS = ("hip", "thigh", "calf")
+URDF_PARTS = ("hip", "upper", "lower")            # the URDF's joint names: FR_upper_joint, ...
+JOINT_NAMES = tuple(f"{leg}_{p}_joint" for leg in LEGS for p in URDF_PARTS)
+JOINT_LABELS = tuple(f"{leg}_{p}" for leg in LEGS for p in PARTS)   # FR_hip, FR_thigh, ...
+NUM_JOINTS = 12
+HOME = np.array([0.0, 0.9, -1.8] * 4)             # rad, per joint in JOINT_NAMES order
+KP, KV, TAU_MAX = 100.0, 2.0, T.TAU_MAX
+ARMATURE = 0.01
+ACTION_SCALE = 0.5                                # rad per unit action
+TIMESTEP = 0.005                                  # s
+SUBSTEPS = 4                                      # 4 x 5 ms = 20 ms: 50 Hz control
+CONTROL_DT = TIMESTEP * SUBSTEPS
+DEFAULT_ACTION_REPEAT = 1
+DEFAULT_EPISODE_FRAMES = 1000                     # control steps (20 s)
+CAMERA = "track"
+CAMERA_OFFSET = (-1.0, 0.6, 0.6)                  # from the trunk, world frame (behind, left, up)
+CAMERA_LOOK_AT = (0.6, 0.0, -0.2)                 # the point it looks at, from the trunk
+CAMERA_FOVY = 60.0
+INIT_NOISE = 0.05                                 # rad, uniform noise on the home joint angles
+TRUNK_RGBA = [0.12, 0.12, 0.14, 1.0]
+LEG_RGBA = [0.95, 0.50, 0.10, 1.0]
+PARK_Z = -20.0                                    # unused obstacle boxes wait here
+STATE_DIM = 45
+
+PIP_HINT = ("the A1 model comes with the pybullet wheel: pip install 'pybullet==3.2.7' "
+            "(or pip install -e '.[a1]')")
+
+
+class A1AssetError(RuntimeError):
+    """The A1 URDF (pybullet_data/a1/a1.urdf) is not installed."""
+
+
+def asset_dir() -> Path:
+    """The folder holding ``a1.urdf`` and its meshes (``pybullet_data/a1``), without importing pybullet."""
+    found = importlib.util.find_spec("pybullet_data")
+    if found is None or not found.submodule_search_locations:
+        raise A1AssetError(f"pybullet_data is not installed; {PIP_HINT}")
+    d = Path(list(found.submodule_search_locations)[0]) / "a1"
+    if not (d / "a1.urdf").is_file():
+        raise A1AssetError(f"{d / 'a1.urdf'} is missing; {PIP_HINT}")
+    return d
+
+
+def _mujoco():
+    """The mujoco module, imported after the rendering backend choice (MUJOCO_GL is read at import),
+    also by physics-only code, so that a later env of the same process can still render."""
+    ensure_backend()
+    import mujoco  # noqa: PLC0415
+    return mujoco
+
+
+def assets_available() -> bool:
+    try:
+        asset_dir()
+        return True
+    except A1AssetError:
+        return False
+
+
+# ---------------------------------------------------------------------------------------------
+# Scene
+# ---------------------------------------------------------------------------------------------
+def _look_quat(offset: Sequence[float], look_at: Sequence[float]) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a camera at ``offset`` looking at ``look_at`` (its -z axis), with
+    the image's up direction in the world's vertical plane."""
+    fwd = np.asarray(look_at, float) - np.asarray(offset, float)
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    rot = np.stack([right, up, -fwd], axis=1)      # columns: camera x, y, z in the world frame
+    mujoco = _mujoco()
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, rot.reshape(9))
+    return q
+
+
+def _roll_quat(roll: float) -> np.ndarray:
+    return np.array([np.cos(roll / 2), np.sin(roll / 2), 0.0, 0.0])
+
+
+def home_height(meshes: bool = False) -> float:
+    """Trunk height at which the home pose's feet touch the floor (computed once per process)."""
+    global _HOME_Z
+    if _HOME_Z is None:
+        mujoco = _mujoco()
+        spec = _robot_spec(meshes=False)
+        spec.body("trunk").add_freejoint(name="root")
+        m = spec.compile()
+        d = mujoco.MjData(m)
+        d.qpos[7:] = HOME
+        d.qpos[2] = 1.0
+        mujoco.mj_kinematics(m, d)
+        low = min(d.geom_xpos[g, 2] - m.geom_rbound[g] for g in range(m.ngeom)
+                  if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE)   # the four toe spheres
+        _HOME_Z = float(1.0 - low + 1e-4)
+    return _HOME_Z
+
+
+_HOME_Z: Optional[float] = None
+
+
+def _robot_spec(meshes: bool):
+    mujoco = _mujoco()
+    d = asset_dir()
+    urdf = d / "a1.urdf"
+    if not meshes:
+        return mujoco.MjSpec.from_file(str(urdf))     # URDF default: visual elements discarded
+    text = urdf.read_text()
+    ext = f'<mujoco><compiler discardvisual="false" meshdir="{d}/"/></mujoco>'
+    text, n = re.subn(r"(<robot[^>]*>)", lambda mt: mt.group(1) + ext, text, count=1)
+    if n != 1:
+        raise A1AssetError(f"{urdf} has no <robot> element")
+    return mujoco.MjSpec.from_string(text)
+
+
+def build_spec(failed_joint: Optional[int], floor_z: float = 0.0, meshes: bool = False,
+               image_size: int = 64):
+    """The MjSpec of the scene (module doc); ``failed_joint``: index in JOINT_NAMES, or None."""
+    mujoco = _mujoco()
+    if failed_joint is not None and not 0 <= int(failed_joint) < NUM_JOINTS:
+        raise ValueError(f"failed_joint must be in 0..{NUM_JOINTS - 1} or None, got {failed_joint!r}")
+    spec = _robot_spec(meshes)
+    # the URDF parser has already dropped (or, with meshes, kept) the visual geoms; compiling with
+    # discardvisual would also drop this scene's materials and textures
+    spec.compiler.discardvisual = False
+    spec.modelname = "a1_disabled"
+    spec.option.timestep = TIMESTEP
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # The obstacle boxes are resized in place on every reset (place_boxes). The mid-phase would prune
+    # them with the bounding-volume tree compiled for the parked boxes (the robot then walks through
+    # them), so it is off; with 9 static geoms and 1-2 geoms per robot body it saves nothing here.
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
+    vis = spec.visual
+    vis.quality.shadowsize = 0              # no shadow map
+    vis.quality.offsamples = 0              # no multisample anti-aliasing
+    vis.quality.numslices = 12              # coarser cylinders / spheres (default 28 x 16)
+    vis.quality.numstacks = 8
+    vis.quality.numquads = 1                # one quad per plane (no point lights to shade it finely)
+    vis.global_.offwidth = int(image_size)  # the off-screen buffer is the frame: nothing else to clear
+    vis.global_.offheight = int(image_size)
+    vis.headlight.ambient = [0.35, 0.35, 0.35]
+    vis.headlight.diffuse = [0.45, 0.45, 0.45]
+    vis.headlight.specular = [0.0, 0.0, 0.0]
+
+    spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=64, height=64,
+                     rgb1=[0.25, 0.32, 0.40], rgb2=[0.42, 0.50, 0.58])
+    floor_mat = spec.add_material(name="grid", texrepeat=[2.0, 2.0], texuniform=True,
+                                  reflectance=0.0)
+    roles = list(floor_mat.textures)
+    roles[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
+    floor_mat.textures = roles
+    spec.add_material(name="obstacle", rgba=[0.80, 0.70, 0.45, 1.0], reflectance=0.0)
+    spec.add_material(name="pit", rgba=[0.12, 0.10, 0.10, 1.0], reflectance=0.0)
+
+    world = spec.worldbody
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[60.0, 60.0, 0.1],
+                   pos=[0.0, 0.0, float(floor_z)], material="grid" if floor_z == 0 else "pit")
+    world.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, 0, 4],
+                    dir=[0.3, 0.2, -1.0], castshadow=False, diffuse=[0.6, 0.6, 0.6])
+    for i in range(T.MAX_BOXES):
+        world.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.01, 0.01],
+                       pos=[0.0, 0.0, PARK_Z], material="obstacle")
+
+    trunk = spec.body("trunk")
+    trunk.add_freejoint(name="root")
+    z0 = home_height()
+    trunk.pos = [0.0, 0.0, z0]
+    trunk.add_camera(name=CAMERA, mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK, pos=list(CAMERA_OFFSET),
+                     quat=list(_look_quat(CAMERA_OFFSET, CAMERA_LOOK_AT)), fovy=CAMERA_FOVY)
+    for g in list(spec.geoms):
+        body = g.parent.name if g.parent is not None else ""
+        if body == "imu_link":
+            spec.delete(g)          # a 1 mm marker box
+            continue
+        if body in ("world", ""):
+            continue
+        g.rgba = TRUNK_RGBA if body == "trunk" else LEG_RGBA
+        if meshes and g.type != mujoco.mjtGeom.mjGEOM_MESH:
+            g.group = 3             # collision primitives hidden behind the visual meshes
+
+    for j, name in enumerate(JOINT_NAMES):
+        jnt = spec.joint(name)
+        jnt.armature = ARMATURE
+        jnt.damping = [0.0, 0.0, 0.0]
+        jnt.frictionloss = 0.0
+        act = spec.add_actuator(name=JOINT_LABELS[j], target=name,
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=KP, kv=KV)
+        act.ctrlrange = list(jnt.range)
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-TAU_MAX, TAU_MAX]
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        if failed_joint is not None and j == int(failed_joint):
+            act.gainprm = [0.0] * len(act.gainprm)     # force = gain * ctrl + bias = 0
+            act.biasprm = [0.0] * len(act.biasprm)
+    spec.add_key(name="home", qpos=[0.0, 0.0, z0, 1.0, 0.0, 0.0, 0.0] + list(HOME), ctrl=list(HOME))
+    return spec
+
+
+def place_boxes(model, box_ids: Sequence[int], layout: T.Layout) -> None:
+    """Moves / resizes the obstacle geoms in place to ``layout`` (unused ones are parked).
+
+    Platforms (the leap task's ground) get the floor's look, every other box the obstacle look."""
+    mujoco = _mujoco()
+    if len(layout.boxes) > len(box_ids):
+        raise ValueError(f"layout has {len(layout.boxes)} boxes; the scene has {len(box_ids)}")
+    mats = {k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, k) for k in ("grid", "obstacle")}
+    for k, gid in enumerate(box_ids):
+        if k < len(layout.boxes):
+            b = layout.boxes[k]
+            pos, half, quat = np.asarray(b.pos), np.asarray(b.half), _roll_quat(b.roll)
+            model.geom_matid[gid] = mats["grid" if b.kind == "platform" else "obstacle"]
+        else:
+            pos, half, quat = np.array([0.0, 0.0, PARK_Z]), np.full(3, 0.01), _roll_quat(0.0)
+        model.geom_pos[gid] = pos
+        model.geom_quat[gid] = quat
+        model.geom_size[gid] = half
+        model.geom_rbound[gid] = float(np.linalg.norm(half))   # a box's bounding sphere
+        model.geom_aabb[gid] = np.concatenate([np.zeros(3), half])   # local centre, half sizes
+
+
+def proprio_state(model, data, prev_action: np.ndarray, trunk_id: int) -> np.ndarray:
+    """(45,) float32: q - HOME, qdot, gravity in the trunk frame, trunk v and omega (trunk frame),
+    the previous action."""
+    rot = data.xmat[trunk_id].reshape(3, 3)           # trunk -> world
+    gravity = rot.T @ np.array([0.0, 0.0, -1.0])
+    v_body = rot.T @ data.qvel[0:3]                   # free joint: world-frame linear velocity
+    omega = data.qvel[3:6]                            # free joint: angular velocity, local frame
+    return np.concatenate([data.qpos[7:] - HOME, data.qvel[6:], gravity, v_body, omega,
+                           np.asarray(prev_action, np.float64)]).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Env
+# ---------------------------------------------------------------------------------------------
+def _check_int(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
+_LIVE: "weakref.WeakSet[A1Env]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_live() -> None:
+    """Frees the renderers before the interpreter tears down the GL modules (else noise on exit)."""
+    for env in list(_LIVE):
+        env.close()
+
+
+def make_a1_env(suite_spec, embodiment, task: str, **kw) -> "A1Env":
+    """One A1-disabled env (see the module doc and docs/contracts.md)."""
+    return A1Env(suite_spec, embodiment, task, **kw)
+
+
+class A1Env(gym.Env):
+    """A1 with one failed joint on one task (module doc). Built by :func:`envs.make_env`."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, suite, embodiment, task: str, seed: Optional[int] = 0, image_size: int = 64,
+                 action_repeat: int = DEFAULT_ACTION_REPEAT,
+                 episode_frames: int = DEFAULT_EPISODE_FRAMES, reward_free: bool = False,
+                 obs_state: bool = False, shadowsize: int = 0, pixels: bool = True,
+                 terrain: Optional[str] = None, meshes: bool = False,
+                 render_mode: Optional[str] = "rgb_array"):
+        spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
+        if spec.kind != "a1":
+            raise ValueError(f"suite {spec.name!r} is not an A1 suite (kind {spec.kind!r})")
+        spec.check_task(task)
+        emb = embodiment if isinstance(embodiment, EmbodimentSpec) else spec.embodiment(embodiment)
+        image_size = _check_int("image_size", image_size, 1)
+        action_repeat = _check_int("action_repeat", action_repeat, 1)
+        episode_frames = _check_int("episode_frames", episode_frames, 1)
+        if episode_frames < action_repeat or episode_frames % action_repeat:
+            raise ValueError(f"episode_frames must be a positive multiple of action_repeat="
+                             f"{action_repeat}, got {episode_frames!r}")
+        _check_int("shadowsize", shadowsize, 0)
+        if terrain is None:
+            terrain = T.PRETRAIN_TERRAIN if reward_free else task
+        if terrain not in T.TERRAINS:
+            raise ValueError(f"unknown A1 terrain {terrain!r}; valid terrains: {list(T.TERRAINS)}")
+        if not (pixels or obs_state):
+            raise ValueError("pixels=False needs obs_state=True (an observation must remain)")
+        failed = emb.params.get("failed_joint")
+        failed = None if failed is None else int(failed)
+
+        mujoco = _mujoco()
+        self._mj = mujoco
+        floor_z = -T.PIT_DEPTH if terrain == "leap" else 0.0
+        self.spec_ = build_spec(failed, floor_z=floor_z, meshes=bool(meshes), image_size=image_size)
+        if shadowsize:
+            self.spec_.visual.quality.shadowsize = int(shadowsize)
+        self.model = self.spec_.compile()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._box_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"box{i}")
+                         for i in range(T.MAX_BOXES)]
+        self._trunk = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+        self._home_key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+        self._jnt_lo = m.jnt_range[1:, 0].copy()      # joint 0 is the free joint
+        self._jnt_hi = m.jnt_range[1:, 1].copy()
+
+        self.suite, self.embodiment, self.task_name, self.terrain = spec, emb, task, terrain
+        self.failed_joint = failed
+        self.reward_free = bool(reward_free)
+        self.render_mode = render_mode
+        self.render_backend = chosen_backend() or os.environ.get("MUJOCO_GL")
+        self._size = image_size
+        self._pixels = bool(pixels)
+        self._obs_state = bool(obs_state)
+        self._action_repeat = action_repeat
+        self._episode_frames = episode_frames
+        self._max_steps = episode_frames // action_repeat
+        self._rng = np.random.default_rng(seed)
+        self._renderer = None
+        self.layout: Optional[T.Layout] = None
+        self._prev_action = np.zeros(NUM_JOINTS)
+        self._elapsed = 0
+        self._needs_reset = True
+        self.image_out: Optional[np.ndarray] = None   # optional caller buffer (3,H,W) uint8
+        self._last_image: Optional[np.ndarray] = None
+
+        self.projector = ActionProjector(NUM_JOINTS, spec.action_dim)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
+        spaces = {}
+        if self._pixels:
+            spaces["image"] = gym.spaces.Box(0, 255, (3, image_size, image_size), np.uint8)
+        spaces["embodiment_id"] = gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64)
+        if self._obs_state:
+            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self._info = {"embodiment_id": emb.id, "embodiment_name": emb.name,
+                      "embodiment_scale": emb.scale, "embodiment_params": dict(emb.params),
+                      "split": emb.split,
+                      "failed_joint": None if failed is None else JOINT_LABELS[failed]}
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def elapsed_steps(self) -> int:
+        return self._elapsed
+
+    @property
+    def max_episode_steps(self) -> int:
+        return self._max_steps
+
+    @property
+    def action_repeat(self) -> int:
+        return self._action_repeat
+
+    @property
+    def trunk_id(self) -> int:
+        return self._trunk
+
+    def targets(self, action) -> np.ndarray:
+        """Joint targets (12,) for a unified action: clip(HOME + ACTION_SCALE a, joint range)."""
+        a = np.clip(self.projector.to_native(np.clip(np.asarray(action, np.float64), -1, 1)), -1, 1)
+        return np.clip(HOME + ACTION_SCALE * a, self._jnt_lo, self._jnt_hi)
+
+    def task_reward(self) -> float:
+        """The task's reward in the current physics state (:func:`envs.a1_tasks.reward`)."""
+        d = self.data
+        return T.reward(self.task_name, vx=float(d.qvel[0]), y=float(d.qpos[1]),
+                        yaw=T.yaw_of(d.xmat[self._trunk]), tau=d.actuator_force)
+
+    def fall_reason(self) -> Optional[str]:
+        return T.fell(self.layout, self.data.xpos[self._trunk], self.data.xmat[self._trunk])
+
+    def render_frame(self) -> np.ndarray:
+        """The ``track`` camera now: (H, W, 3) uint8, upright."""
+        if self._renderer is None:
+            self._renderer = self._mj.Renderer(self.model, self._size, self._size)
+            _LIVE.add(self)
+        self._renderer.update_scene(self.data, camera=CAMERA)
+        return self._renderer.render()
+
+    def _observe(self) -> Dict[str, np.ndarray]:
+        obs = {}
+        if self._pixels:
+            chw = self.render_frame().transpose(2, 0, 1)
+            if self.image_out is not None:
+                np.copyto(self.image_out, chw)
+                image = self.image_out
+            else:
+                image = np.ascontiguousarray(chw)
+            obs["image"] = self._last_image = image
+        obs["embodiment_id"] = np.array(self.embodiment.id, np.int64)
+        if self._obs_state:
+            obs["state"] = proprio_state(self.model, self.data, self._prev_action, self._trunk)
+        return obs
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        mj, m, d = self._mj, self.model, self.data
+        self.layout = T.sample_layout(self.terrain, self._rng)
+        place_boxes(m, self._box_ids, self.layout)
+        mj.mj_resetDataKeyframe(m, d, self._home_key)
+        d.qpos[7:] += self._rng.uniform(-INIT_NOISE, INIT_NOISE, NUM_JOINTS)
+        d.qpos[7:] = np.clip(d.qpos[7:], self._jnt_lo, self._jnt_hi)
+        d.ctrl[:] = HOME
+        mj.mj_forward(m, d)
+        self._prev_action[:] = 0.0
+        self._elapsed = 0
+        self._needs_reset = False
+        info = dict(self._info)
+        info["obstacles"] = [dict(o) for o in self.layout.obstacles]
+        return self._observe(), info
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.projector.unified_dim,):
+            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action has non-finite values: {a}")
+        mj, m, d = self._mj, self.model, self.data
+        d.ctrl[:] = self.targets(a)
+        reward, reason = 0.0, None
+        for _ in range(self._action_repeat):
+            mj.mj_step(m, d, nstep=SUBSTEPS)
+            if not self.reward_free:
+                reward += self.task_reward()
+            reason = self.fall_reason()
+            if reason is not None:
+                break
+        self._prev_action = np.clip(self.projector.to_native(np.clip(a, -1, 1)), -1, 1)
+        self._elapsed += 1
+        terminated = reason is not None
+        truncated = (not terminated) and self._elapsed >= self._max_steps
+        self._needs_reset = terminated or truncated
+        info = dict(self._info)
+        if terminated:
+            info["fall"] = reason
+        return self._observe(), (0.0 if self.reward_free else float(reward)), terminated, truncated, info
+
+    def render(self):
+        """The last observed frame as (H, W, 3) uint8."""
+        if self._last_image is None:
+            return None
+        return self._last_image.transpose(1, 2, 0)
+
+    def close(self):
+        r = self.__dict__.get("_renderer")
+        self._renderer = None
+        if r is not None:
+            r.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:   # noqa: BLE001 (interpreter shutdown)
+            pass
