@@ -117,20 +117,24 @@ class Sizes:
         return self.stoch * self.classes + self.deter
 
 
-def official_config(off, method: str, s: Sizes):
+def official_config(off, method: str, s: Optional[Sizes], device: str = "cpu", precision: int = 32,
+                    num_embodiments: int = 3):
     """The official global config (configs/dreamer.yaml + configs/dmc_pixels.yaml, and for plain Dreamer
-    the fine-tuning overrides of dreamer_finetune.yaml) resized to `s`, fp32 on CPU; -> (cfg, agent kwargs)."""
+    the fine-tuning overrides of dreamer_finetune.yaml), resized to `s` (None: the official sizes);
+    -> (cfg, agent kwargs, agent class path)."""
     from omegaconf import OmegaConf
     cfg = OmegaConf.merge(OmegaConf.load(off.root / "configs" / "dreamer.yaml"),
                           OmegaConf.load(off.root / "configs" / "dmc_pixels.yaml"))
     OmegaConf.set_struct(cfg, False)
-    cfg.rssm.update(deter=s.deter, hidden=s.hidden, stoch=s.stoch, discrete=s.classes, ensemble=1)
-    for key in ("encoder", "decoder"):
-        cfg[key].cnn_depth = s.depth
-    for key in ("reward_head", "actor", "critic"):
-        cfg[key].update(layers=s.layers, units=s.units)
-    cfg.task_head.units = s.disc_units
-    cfg.update(device="cpu", precision=32)
+    if s is not None:
+        cfg.rssm.update(deter=s.deter, hidden=s.hidden, stoch=s.stoch, discrete=s.classes, ensemble=1)
+        for key in ("encoder", "decoder"):
+            cfg[key].cnn_depth = s.depth
+        for key in ("reward_head", "actor", "critic"):
+            cfg[key].update(layers=s.layers, units=s.units)
+        cfg.task_head.units = s.disc_units
+        num_embodiments = s.num_embodiments
+    cfg.update(device=device, precision=precision)
     agent = OmegaConf.load(off.root / "configs" / "agent" / f"{OFFICIAL_AGENT[method]}.yaml")
     kwargs = {k: v for k, v in OmegaConf.to_container(agent).items()
               if k not in ("_target_", "cfg", "obs_space", "act_spec")}
@@ -139,18 +143,19 @@ def official_config(off, method: str, s: Sizes):
         kwargs.update(grad_heads=list(ft.grad_heads), reward_norm=OmegaConf.to_container(ft.reward_norm),
                       actor_ent=ft.actor_ent)
     if "task_number" in kwargs:
-        kwargs["task_number"] = s.num_embodiments
-    if "diayn_hidden" in kwargs:
+        kwargs["task_number"] = num_embodiments
+    if "diayn_hidden" in kwargs and s is not None:
         kwargs["diayn_hidden"] = s.skill_units
     return cfg, kwargs, agent["_target_"]
 
 
-def build_official(off, method: str, s: Sizes):
-    cfg, kwargs, target = official_config(off, method, s)
+def build_official(off, method: str, s: Optional[Sizes], act_dim: int = 6, **config_kw):
+    """The official agent of `method` (s=None: at the official sizes); config_kw go to official_config."""
+    cfg, kwargs, target = official_config(off, method, s, **config_kw)
     module, cls = target.rsplit(".", 1)
     klass = getattr(importlib.import_module(module), cls)
     obs_space = {"observation": types.SimpleNamespace(shape=(3, 64, 64))}
-    act_spec = types.SimpleNamespace(shape=(s.act_dim,))
+    act_spec = types.SimpleNamespace(shape=(s.act_dim if s is not None else act_dim,))
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         agent = klass(cfg=cfg, obs_space=obs_space, act_spec=act_spec, **kwargs)
     return agent
@@ -652,8 +657,10 @@ def _aux_rows(method, ours, off_agent, batch, data, r_ours, r_off) -> List[Row]:
     if method in ("diayn", "peac_diayn"):
         rows.append(Row(method, "aux/skill_loss[official as released]",
                         rel_err(r_ours["aux_loss"], r_off["aux_loss"]),
-                        "the official CE averages over all B*T steps, including t=0 whose stored skill "
-                        "did not produce obs 0; ours drops t=0 and episode starts (methods/diayn.py)"))
+                        "the official discriminator CE averages over all B*T steps; ours drops step 0 "
+                        "of each window (under our replay convention the skill that led to obs 0 is "
+                        "stored at step -1, outside the window) and episode starts (whose official "
+                        "label is the skill drawn at reset, which did not produce obs 0)"))
         # matched: the official loss function on the steps t >= 1 that ours uses (no episode start there)
         with torch.no_grad():
             feat = r_off["post_feat"].detach()

@@ -1,29 +1,53 @@
-"""Throughput of the world-model update and of the full update (WM + imagination + actor + critic).
+"""Update throughput: ours at one or more precisions, optionally against the official code's update.
 
-    python benchmarks/update_throughput.py --preset paper --batch 16 --length 50 --precision bf16 --reps 3
+    # ours in fp32 against the official update (fp32: it uses AMP on CUDA only), 16x50, paper preset,
+    # and ours at the precision a user's run really uses (train.precision=auto: bf16 on a bf16 CPU)
+    python benchmarks/update_throughput.py --preset paper --batch 16 --length 50 \
+        --precision fp32,auto --official /path/to/CEURL/DMC_image --rounds 3
+    # where our time goes (torch.profiler, top ops of one full update by self CPU time)
+    python benchmarks/update_throughput.py --preset paper --precision auto --profile 15
 
-Prints updates/s and ms/update for both, the peak memory, and last `full_update_ms=<median ms>`.
-Random uint8 frames; method `dreamer`, phase `train` (WM with reward head) unless --method/--phase say otherwise.
+Measurements are INTERLEAVED: each round runs every side once (`--reps` timed updates each, the order
+rotated from round to round), so a machine that drifts (other jobs on shared cores) slows every side
+alike. Each side's FASTEST update over all rounds is its figure (the least-disturbed run); the median is
+printed too. The ratio is official_min / ours_min (> 1: ours is faster).
+
+Random uint8 frames; method `dreamer`, phase `train` (world model with a reward head) unless --method /
+--phase say otherwise (the official comparison is for dreamer/train: its DreamerAgent with the
+fine-tuning settings). The last lines are machine-readable: `full_update_ms[<side>]=<min ms>`, and with
+--official `speedup[<ours side>]=<ratio>`.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import resource
 import statistics
+import sys
 import time
+from pathlib import Path
+from typing import Callable, Dict, List
 
 import numpy as np
 import torch
 
-from dreamer_peac.agent import Agent
-from dreamer_peac.config import load_config
+REPO = Path(__file__).resolve().parent.parent
+for p in (str(REPO), str(REPO / "benchmarks")):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+from dreamer_peac.agent import Agent  # noqa: E402
+from dreamer_peac.config import load_config  # noqa: E402
+
+A, N, STATE_DIM = 6, 4, 24
 
 
 def make_batch(B, T, A, N, obs, state_dim, device, reward=True):
     g = torch.Generator().manual_seed(0)
     b = dict(action=torch.rand(B, T, A, generator=g) * 2 - 1,
              is_first=torch.zeros(B, T, dtype=torch.bool),
-             embodiment_id=torch.randint(0, N, (B, T), generator=g))
+             embodiment_id=torch.randint(0, N, (B, 1), generator=g).expand(B, T).clone())
     b["is_first"][:, 0] = True
     if obs == "pixels":
         b["image"] = torch.randint(0, 256, (B, T, 3, 64, 64), dtype=torch.uint8, generator=g)
@@ -39,78 +63,132 @@ def sync(device):
         torch.cuda.synchronize()
 
 
-def timed(fn, reps, device):
-    """-> (median wall ms, median process CPU ms). CPU time / threads approximates the wall time on an
-    idle machine when the cores are shared with other jobs."""
-    times, cpu = [], []
-    for _ in range(reps):
-        sync(device)
-        t, c = time.perf_counter(), time.process_time()
-        fn()
-        sync(device)
-        times.append(time.perf_counter() - t)
-        cpu.append(time.process_time() - c)
-    timed.last_min = min(times) * 1000
-    return statistics.median(times) * 1000, statistics.median(cpu) * 1000
+def build_ours(args, precision: str, device) -> Agent:
+    over = [f"preset={args.preset}", f"method={args.method}", f"phase={args.phase}",
+            f"train.precision={precision}", f"model.obs={args.obs}", f"train.compile={args.compile}",
+            f"train.device={device.type}"]
+    if args.phase == "finetune":
+        over.append("snapshot=none")
+    cfg = load_config(over)
+    obs_space = {"image": ((3, 64, 64), np.uint8)} if args.obs == "pixels" else \
+        {"state": ((STATE_DIM,), np.float32)}
+    return Agent(cfg, obs_space, A, N, device)
 
 
-def main():
-    p = argparse.ArgumentParser()
+def build_official_update(args, device) -> Callable[[], None]:
+    """-> a closure running one official `agent.update` (real optimisers) on the same batch."""
+    if (args.method, args.phase, args.obs) != ("dreamer", "train", "pixels"):
+        raise SystemExit("--official compares method=dreamer phase=train obs=pixels only")
+    if args.preset != "paper":
+        raise SystemExit("--official runs the official sizes: use --preset paper")
+    import parity_official as P
+    off = P.load_official(args.official)
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        agent = P.build_official(off, "dreamer", None, act_dim=A, device=device.type, precision=32,
+                                 num_embodiments=N)
+    data = P.official_batch(make_batch(args.batch, args.length, A, N, "pixels", STATE_DIM, device))
+    data = {k: v.to(device) for k, v in data.items()}
+    step = [0]
+
+    def update():
+        with contextlib.redirect_stdout(open(os.devnull, "w")):
+            agent.update(data, step[0])
+        step[0] += 1
+    return update
+
+
+def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int, device) -> Dict[str, List[float]]:
+    """Round-robin timing, the order rotated each round. -> {side: [ms of every timed update]}."""
+    names = list(sides)
+    times = {n: [] for n in names}
+    for r in range(rounds):
+        order = names[r % len(names):] + names[:r % len(names)]
+        for n in order:
+            for _ in range(reps):
+                sync(device)
+                t = time.perf_counter()
+                sides[n]()
+                sync(device)
+                times[n].append((time.perf_counter() - t) * 1000)
+        print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {times[n][-1]:.0f} ms" for n in order), flush=True)
+    return times
+
+
+def profile(agent: Agent, batch, top: int) -> None:
+    from torch.profiler import ProfilerActivity, profile as tprofile
+    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if agent.device.type == "cuda" else [])
+    with tprofile(activities=acts, record_shapes=False) as prof:
+        agent.update(batch)
+    key = "self_cuda_time_total" if agent.device.type == "cuda" else "self_cpu_time_total"
+    print(prof.key_averages().table(sort_by=key, row_limit=top))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="paper", choices=["paper", "small"])
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--length", type=int, default=50)
-    p.add_argument("--precision", default="fp32", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--precision", default="fp32",
+                   help="comma-separated among auto,fp32,bf16,fp16; auto = what train.precision=auto picks "
+                        "(the precision a user's run uses)")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    p.add_argument("--reps", type=int, default=3)
-    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (each side once per round)")
+    p.add_argument("--reps", type=int, default=1, help="timed updates per side per round")
+    p.add_argument("--warmup", type=int, default=1, help="untimed updates per side first")
+    p.add_argument("--official", default="", help="a CEURL DMC_image/ checkout: also time its update")
     p.add_argument("--method", default="dreamer")
     p.add_argument("--phase", default="train", choices=["train", "pretrain", "finetune"])
     p.add_argument("--obs", default="pixels", choices=["pixels", "state"])
     p.add_argument("--compile", action="store_true")
     p.add_argument("--threads", type=int, default=0)
-    args = p.parse_args()
+    p.add_argument("--profile", type=int, default=0, metavar="TOP",
+                   help="instead of timing: profile one full update of the first precision, print TOP ops")
+    args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    over = [f"preset={args.preset}", f"method={args.method}", f"phase={args.phase}",
-            f"train.precision={args.precision}", f"model.obs={args.obs}", f"train.compile={args.compile}"]
-    if args.phase == "finetune":
-        over.append("snapshot=none")
-    cfg = load_config(over)
     device = torch.device(args.device)
-    A, N, state_dim = 6, 4, 24
-    obs_space = {"image": ((3, 64, 64), np.uint8)} if args.obs == "pixels" else {"state": ((state_dim,), np.float32)}
-    agent = Agent(cfg, obs_space, A, N, device)
-    batch = make_batch(args.batch, args.length, A, N, args.obs, state_dim, device, reward=args.phase != "pretrain")
+    precisions = [x for x in args.precision.split(",") if x]
+    bad = [x for x in precisions if x not in ("auto", "fp32", "bf16", "fp16")]
+    if bad or not precisions:
+        raise SystemExit(f"--precision: {bad or 'empty'}; choose among auto,fp32,bf16,fp16")
+    batch = make_batch(args.batch, args.length, A, N, args.obs, STATE_DIM, device,
+                       reward=args.phase != "pretrain")
+
+    sides: Dict[str, Callable[[], None]] = {}
+    for prec in precisions:
+        agent = build_ours(args, prec, device)
+        label = f"ours[{prec}={agent.precision}]" if prec == "auto" else f"ours[{agent.precision}]"
+        if args.profile:
+            for _ in range(max(args.warmup, 1)):
+                agent.update(batch)
+            print(f"profile of one full update, {label}, preset={args.preset} batch={args.batch}x{args.length}")
+            profile(agent, batch, args.profile)
+            return
+        sides[label] = (lambda a: (lambda: a.update(batch)))(agent)
+    if args.official:
+        sides["official[fp32]"] = build_official_update(args, device)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
-
-    def wm_only():
-        with agent._autocast():
-            loss, post, _ = agent.wm.loss(batch, agent.method.grad_heads())
-        opt = agent.optims["wm"]
-        opt.zero_grad(set_to_none=True)
-        agent.scaler.scale(loss).backward()
-        agent.scaler.unscale_(opt)
-        torch.nn.utils.clip_grad_norm_(agent.groups["wm"][0], cfg.model.grad_clip, foreach=True)
-        agent.scaler.step(opt)
-        agent.scaler.update()
-
-    for _ in range(args.warmup):
-        wm_only()
-        agent.update(batch)
-    wm_ms, wm_cpu = timed(wm_only, args.reps, device)
-    wm_min = timed.last_min
-    full_ms, full_cpu = timed(lambda: agent.update(batch), args.reps, device)
-    full_min = timed.last_min
-    print(f"device={device} precision={agent.precision} preset={args.preset} batch={args.batch}x{args.length} "
-          f"threads={torch.get_num_threads()} method={args.method} phase={args.phase}")
-    print(f"world model : {1000 / wm_ms:7.3f} updates/s  {wm_ms:9.1f} ms/update  (process CPU {wm_cpu:9.1f} ms, min wall {wm_min:.1f} ms)")
-    print(f"full update : {1000 / full_ms:7.3f} updates/s  {full_ms:9.1f} ms/update  (process CPU {full_cpu:9.1f} ms, min wall {full_min:.1f} ms)")
+    for name, fn in sides.items():
+        for _ in range(args.warmup):
+            fn()
+    print(f"device={device} preset={args.preset} batch={args.batch}x{args.length} threads={torch.get_num_threads()} "
+          f"method={args.method} phase={args.phase} rounds={args.rounds} reps={args.reps} (interleaved)")
+    times = interleaved(sides, args.rounds, args.reps, device)
+    print(f"{'side':<22} {'min ms':>9} {'median ms':>10} {'updates/s (min)':>16}")
+    for name, ts in times.items():
+        print(f"{name:<22} {min(ts):9.1f} {statistics.median(ts):10.1f} {1000 / min(ts):16.3f}")
     print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
     if device.type == "cuda":
         print(f"peak_cuda_memory_mb={torch.cuda.max_memory_allocated() / 2**20:.0f}")
     print(f"peak_rss_mb={resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
-    print(f"full_update_ms={full_ms:.1f}")
+    for name, ts in times.items():
+        print(f"full_update_ms[{name}]={min(ts):.1f}")
+    if args.official:
+        ref = min(times["official[fp32]"])
+        for name, ts in times.items():
+            if name.startswith("ours"):
+                print(f"speedup[{name}]={ref / min(ts):.2f}")
 
 
 if __name__ == "__main__":
