@@ -51,6 +51,17 @@ experts:
     run:   {return: 888.0, source: urlb_cic, status: unverified}
     jump:  {return: 888.0, source: urlb_cic, status: unverified}
   quadruped_damping: *quadruped
+  # Morphology and mixed suites (issue 12). walker_length reuses the standard walker's experts: a
+  # different foot changes what is reachable, so these are unverified twice over. No published expert
+  # exists for the cheetah (URLB has none), the humanoid, or the pairs (whose return mixes two robots):
+  # placeholders, reported raw.
+  walker_length: *walker
+  cheetah_torso_length:
+    "*": {return: null, source: none, status: placeholder}
+  walker_cheetah:
+    "*": {return: null, source: none, status: placeholder}
+  walker_humanoid:
+    "*": {return: null, source: none, status: placeholder}
   robosuite_door:
     "*": {return: null, source: none, status: placeholder}
   robosuite_lift:
