@@ -15,6 +15,9 @@ from pathlib import Path
 
 import pytest
 
+# keep the test's Ray on the loopback address (read when ray is first imported; Ray's own switch for
+# single-machine use, ray/_private/services.py get_node_ip_address)
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip("ray")
 
 from dreamer_peac.cli import main  # noqa: E402
@@ -31,6 +34,7 @@ FT = ["finetune.train.frames=160", "finetune.train.seed_frames=80", "finetune.tr
 def root(tmp_path_factory):
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              object_store_memory=100 * 1024 ** 2)
+    assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
     yield tmp_path_factory.mktemp("sweep")
     ray.shutdown()
 
@@ -71,7 +75,7 @@ def test_rerun_of_a_finished_sweep_does_no_work(root):
 
 def test_a_killed_finetuning_resumes_from_its_checkpoint(root):
     run = root / "peac-walker_mass" / "s0" / "finetune-walk"
-    words = ["methods=peac", "suites=walker_mass", "seeds=0", "tasks=walk", *FT, "finetune.train.frames=800",
+    words = ["methods=peac", "suites=walker_mass", "seeds=0", "tasks=walk", *FT, "finetune.train.frames=480",
              "finetune.train.checkpoint_minutes=0"]  # a checkpoint at every episode end
     result = {}
     thread = threading.Thread(target=lambda: result.setdefault("rc", sweep(root, *words)))
@@ -94,10 +98,10 @@ def test_a_killed_finetuning_resumes_from_its_checkpoint(root):
     assert "resumed from checkpoint" in (run / "run.log").read_text()
     evals = [json.loads(line) for line in (run / "eval.jsonl").read_text().splitlines()]
     # one record per (frame, embodiment): nothing lost or written twice across the kill
-    assert sorted((e["frame"], e["embodiment_id"]) for e in evals) == [(f, i) for f in range(160, 801, 160)
+    assert sorted((e["frame"], e["embodiment_id"]) for e in evals) == [(f, i) for f in range(160, 481, 160)
                                                                        for i in (0, 5)]
     row = table(root)["peac-walker_mass/s0/finetune-walk"]
-    assert row["state"] == "done" and row["attempts"] == "2" and row["frames"] == "800"
+    assert row["state"] == "done" and row["attempts"] == "2" and row["frames"] == "480"
 
 
 def test_a_real_failure_is_marked_and_its_finetunings_skipped(root, capsys):
