@@ -113,7 +113,7 @@ def cmd_report(argv: List[str]) -> int:
 def cmd_env_demo(args) -> int:
     from envs.demo import main as demo_main
 
-    demo_main(out_dir=args.out)
+    demo_main(out_dir=args.out, suites=[x for x in args.suites.split(",") if x] or None)
     return 0
 
 
@@ -166,8 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)
     sp = sub.add_parser("env-demo", help="write a strip of frames from every embodiment")
     sp.add_argument("--out", default="runs/env_demo")
+    sp.add_argument("--suites", default="", help="comma-separated suites (default: every DMC suite)")
     sp = sub.add_parser("demo", help="the small embedded default: tiny pretrain -> finetune -> eval -> report")
     sp.add_argument("--root", default="runs/demo")
+    sub.add_parser("methods", help="list every method: name, paper name, group, what it is, reference")
     return p
 
 
@@ -175,6 +177,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "report":  # the report has its own argparse
         return _guard(lambda: cmd_report(argv[1:]))
+    if argv[:1] == ["methods"]:
+        from .methods import describe_methods
+        print("\n".join(describe_methods()))
+        return 0
     args = build_parser().parse_args(argv)
     handlers = {"train": lambda: cmd_run("train", args), "pretrain": lambda: cmd_run("pretrain", args),
                 "finetune": lambda: cmd_run("finetune", args), "protocol": lambda: cmd_protocol(args),

@@ -144,7 +144,6 @@ class MethodConfig:
     knn_rms: bool = False            # divide the distances by their running mean
     knn_clip: float = 0.0            # r <- max(r - clip, 0)
     knn_log: bool = True             # r <- log(1 + r)
-    lstsq_rows: int = 4096           # APS fine-tuning: replay steps for the skill regression (aps_dreamer.yaml:23)
     cic_temp: float = 0.5            # CIC contrastive temperature (cic_dreamer.yaml:29)
     lsd_scale: float = 1.0           # lsd.yaml:11
 

@@ -64,6 +64,7 @@ class WorldModel(nn.Module):
         embed = self.encode(obs.flatten(0, 1)).unflatten(0, (B, T))
         post = self.rssm.observe(embed, batch["action"], batch["is_first"].bool())
         post["feat"] = self.rssm.feat(post["stoch"], post["deter"])
+        post["embed"] = embed                                            # (B,T,E), for ICM / Plan2Explore
         post["obs"] = obs
         return post
 

@@ -1,0 +1,123 @@
+"""APS (Liu & Abbeel 2021, "APS: Active Pretraining with Successor Features") on Dreamer features, as in
+CEURL DMC_image/agent/aps.py (configs/agent/aps_dreamer.yaml). Skill plumbing: methods/diayn.py.
+
+Pre-training
+    skills     w ~ N(0, I_K) / ||.||, K = method.num_skills (5), redrawn every method.skill_every (50)
+               agent steps and at episode starts, stored in replay; one fresh w per imagination start
+               state, fixed along the trajectory (aps.py:97-105; aps_dreamer.yaml:15-16)
+    phi        ReLU MLP F -> U -> U -> K (U = F, method.baseline_units = 0), orthogonal init; phi(s) is the
+               L2-normalised output, phi_raw(s) the raw one (aps.py:17-31); its own Adam (method.skill_lr)
+    loss       L = -mean_t w_t . phi(sg feat_{t+1}) on replay (aps.py:193-198), with w_t the skill whose
+               action led to obs t+1 (methods/diayn.py pairing)
+    reward     r(s) = PBE(phi_raw(s)) + w . phi(s) on the imagined features, detached (aps.py:165-184):
+               PBE = log(1 + mean_{j<=k} max(d_j / M - clip, 0)) over the k = method.knn_k (12) nearest
+               imagined particles, M the running mean of the distances (knn_rms true), clip 1e-4
+               (aps_dreamer.yaml:18-21; urlb.knn_entropy). No reward normalisation (momentum 1.0, :9,12);
+               actor entropy 0 (:13).
+    critic     successor features: psi(feat, w) in R^K, V = psi . w (urlb.SFCritic; skill_utils.py:151-196)
+
+Fine-tuning (protocol.variant=official, the default; method.diayn_finetune=auto|regress)
+    copied: the world model parts, the skill actor, and phi (then frozen). On the first update the skill is
+    fixed for good by least squares on the batch's posterior features and extrinsic rewards
+    (aps.py:112-145):
+        w* = argmin_w || phi(feat) w - r ||^2,   w* <- w* / ||w*||
+    and the actor-critic (SF critic, fresh) fine-tunes with w*. Before that (the seed frames) skills are
+    drawn as in pre-training. The extrinsic reward head gives the imagined reward; world-model grad heads
+    [decoder]; actor entropy model.actor_ent (1e-4).
+    Under protocol.variant=symmetric (or method.diayn_finetune=meta) the meta-controller of methods/meta.py
+    picks among the K one-hot directions instead, as for every skill method.
+
+Deliberate differences from the official code:
+  * phi is copied from the snapshot (the official `init_from` does not copy it, so its regression runs on
+    a randomly initialised phi, a bug);
+  * the regression uses one replay batch (B*T = 2500 rows at paper size) where the official collects
+    >= 4096 rows (two batches); K = 5 unknowns either way;
+  * the official `finetune_mode` sets an entropy key the skill actor never reads (its entropy stays 0); here
+    the fine-tuned actor uses model.actor_ent like every method.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .diayn import DIAYN
+from .urlb import (RunningMoments, SkillBaseline, knn_entropy, orthogonal_init, prev_skill_pairs, relu_mlp,
+                   unit_skills, units_or, use_sf_critic)
+
+Tensor = torch.Tensor
+
+
+class APSNet(nn.Module):
+    """phi: ReLU MLP F -> U -> U -> K, orthogonal init. forward(feat, norm=True) -> (..., K)."""
+
+    def __init__(self, feat_dim: int, skill_dim: int, units: int):
+        super().__init__()
+        self.net = orthogonal_init(relu_mlp(feat_dim, skill_dim, units, 2))
+
+    def forward(self, feat: Tensor, norm: bool = True) -> Tensor:
+        out = self.net(feat).float()
+        return F.normalize(out, dim=-1) if norm else out
+
+
+@torch.no_grad()
+def lstsq_skill(phi: Tensor, reward: Tensor) -> Tensor:
+    """w* = argmin ||phi w - r||, normalised. phi (M, K), reward (M,) -> (K,)."""
+    w = torch.linalg.lstsq(phi.float().cpu(), reward.float().cpu()[:, None]).solution.squeeze(-1)
+    return (w / w.norm().clamp(min=1e-8)).to(phi.device)
+
+
+class APS(SkillBaseline, DIAYN):
+    name = "aps"
+    paper_name = "APS"
+    reference = "Liu & Abbeel 2021, APS: Active Pretraining with Successor Features"
+    summary = "successor features: k-NN entropy of phi(s) + w . phi(s), skills on the unit sphere"
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        mc = cfg.method
+        self.skill_net = APSNet(feat_dim, mc.num_skills, units_or(mc.baseline_units, feat_dim))
+        self.knn_moments = RunningMoments() if mc.knn_rms else None
+
+    def draw_skills(self, n, device):
+        return unit_skills(n, self.num_skills, device)
+
+    # ---- 1. losses ------------------------------------------------------------------------------
+    def aux_losses(self, post, batch):
+        losses, metrics = {}, {}
+        if self.finetuning:
+            return losses, metrics
+        skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
+        phi = self.skill_net(post["feat"][:, 1:].detach())                   # (B,T-1,K)
+        score = (skill * phi).sum(-1)
+        losses["skill"] = -(score * valid).sum() / valid.sum().clamp(min=1)
+        metrics["aps_score"] = -losses["skill"].detach()
+        return losses, metrics
+
+    # ---- 2. reward ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def intrinsic_reward(self, traj, wm):
+        mc = self.cfg.method
+        feat = traj["feat"].detach()                                         # (H+1,N,F)
+        raw = self.skill_net(feat, norm=False)                               # (H+1,N,K)
+        ent = knn_entropy(raw.flatten(0, 1), mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log,
+                          self.knn_moments).view(feat.shape[:2])
+        sf = (traj["extras"]["skill"][None].float() * F.normalize(raw, dim=-1)).sum(-1)
+        reward = ent + sf
+        return self.reward_norm(reward), {"r_aps_entropy": ent.mean(), "r_aps_sf": sf.mean()}
+
+    # ---- 6. behaviour ---------------------------------------------------------------------------
+    def prepare_update(self, batch, agent) -> None:
+        if not self.regress or getattr(self, "_solved_seen", False):
+            return                  # one host sync per run at most
+        if not bool(self.solved):
+            feat = agent.observe(batch)["feat"]                              # (B,T,F)
+            phi = self.skill_net(feat.flatten(0, 1))                         # (BT,K)
+            self.solved_skill.copy_(lstsq_skill(phi, batch["reward"].flatten()))
+            self.solved.fill_(True)
+        self._solved_seen = True
+
+    def make_behavior(self, default_factory):
+        if self.finetuning and not self.regress:
+            return super().make_behavior(default_factory)                   # the meta-controller
+        return use_sf_critic(default_factory(), self.num_skills, self.cfg)

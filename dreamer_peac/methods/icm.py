@@ -1,0 +1,88 @@
+"""ICM (Pathak et al. 2017, "Curiosity-driven Exploration by Self-supervised Prediction") on the Dreamer
+world model's embeddings, as in CEURL DMC_image/agent/icm.py (configs/agent/icm_dreamer.yaml).
+
+    inputs     e_t = sg(embed_t) (B,T,E) of the replay observations, a_{t+1} = action[:, t+1] (the action
+               that led to obs t+1), pairs inside one episode (icm.py:89-93)
+    forward    f(e_t, a_{t+1}) = Linear(E+A -> U) ReLU Linear(U -> E), U = E (method.baseline_units = 0),
+               orthogonal init (icm.py:12-24); its own Adam at model.wm_lr
+    loss       mean_t ||e_{t+1} - f(e_t, a_{t+1})||_2   (the L2 norm, not squared; icm.py:63-68)
+    reward     r_{t+1} = log(1 + icm_scale * ||e_{t+1} - f(e_t, a_{t+1})||_2)   on replay (icm.py:76-81),
+               regressed by the method's reward head on sg(feat_{t+1}); the imagined reward is that head's
+               prediction on the imagined feature (with gradient), normalised by a running mean |r|
+               (momentum 0.95, icm_dreamer.yaml:8). Actor entropy 0 (icm_dreamer.yaml:9).
+
+Deliberate differences from the official code:
+  * the inverse model is left out: the official builds it but its loss is commented out (icm.py:68), so
+    it never trains and plays no part;
+  * the official writes the constant 1 into reward[:, 0] (icm.py:102) and regresses it; here step 0 (and
+    every step that starts an episode) has no ICM target and is masked out of the head's regression;
+  * all losses come from one parameter snapshot (agent.py), so the replay reward uses the forward model
+    before this update's step, not after it.
+Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
+"""
+from __future__ import annotations
+
+import torch
+
+from .urlb import (ExplorationBaseline, ReplayRewardHead, check_dim, embed_dim, next_step_valid,
+                   orthogonal_init, relu_mlp, units_or)
+
+Tensor = torch.Tensor
+
+
+class ForwardModel(torch.nn.Module):
+    """f(e_t, a_{t+1}) -> predicted e_{t+1}. (..., E), (..., A) -> (..., E)."""
+
+    def __init__(self, embed: int, act_dim: int, units: int):
+        super().__init__()
+        self.net = orthogonal_init(relu_mlp(embed + act_dim, embed, units, 1))
+
+    def forward(self, embed: Tensor, action: Tensor) -> Tensor:
+        return self.net(torch.cat([embed, action.to(embed.dtype)], -1))
+
+
+def icm_error(model: ForwardModel, embed: Tensor, action: Tensor) -> Tensor:
+    """||e_{t+1} - f(e_t, a_{t+1})||_2 for a (B,T,E) embedding and (B,T,A) action batch -> (B, T-1)."""
+    pred = model(embed[:, :-1], action[:, 1:])
+    return (embed[:, 1:].float() - pred.float()).norm(dim=-1)
+
+
+class ICM(ReplayRewardHead, ExplorationBaseline):
+    name = "icm"
+    paper_name = "ICM"
+    reference = "Pathak et al. 2017, Curiosity-driven Exploration by Self-supervised Prediction"
+    summary = "forward-model error on world-model embeddings, regressed by a reward head"
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        if self.pretraining:
+            self.embed_dim = embed_dim(cfg)
+            self.icm = ForwardModel(self.embed_dim, act_dim, units_or(cfg.method.baseline_units, self.embed_dim))
+            self.make_intr_head(cfg, feat_dim)
+
+    def aux_groups(self):
+        groups = super().aux_groups()
+        if self.pretraining:
+            groups["icm"] = (["icm"], self.cfg.model.wm_lr)
+            groups["intr_head"] = (["intr_head"], self.cfg.model.wm_lr)
+        return groups
+
+    def aux_losses(self, post, batch):
+        losses, metrics = super().aux_losses(post, batch)
+        if not self.pretraining:
+            return losses, metrics
+        embed = post["embed"].detach()                                       # (B,T,E)
+        check_dim(embed, self.embed_dim, "the world model's embedding", "check model.encoder / env.image_size")
+        valid = next_step_valid(batch)                                       # (B,T-1)
+        err = icm_error(self.icm, embed, batch["action"])                    # (B,T-1)
+        denom = valid.sum().clamp(min=1)
+        losses["icm"] = (err * valid).sum() / denom
+        target = torch.log1p(self.cfg.method.icm_scale * err.detach())       # r_{t+1}
+        head_post = {"feat": post["feat"][:, 1:]}
+        losses["intr_head"] = self.intr_head_loss(head_post, target, valid)
+        metrics["icm_error"] = losses["icm"].detach()
+        metrics["r_icm_replay"] = ((target * valid).sum() / denom).detach()
+        return losses, metrics
+
+    def intrinsic_reward(self, traj, wm):
+        return self.imagined_replay_reward(traj)

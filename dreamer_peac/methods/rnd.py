@@ -1,0 +1,108 @@
+"""RND (Burda et al. 2019, "Exploration by Random Network Distillation") on pixels, as in CEURL
+DMC_image/agent/rnd.py (configs/agent/rnd_dreamer.yaml).
+
+    input      x = clamp(BN(image / 255 - 0.5), -5, 5): per-channel normalisation with the batch's own
+               statistics (BatchNorm2d(3, affine=False) in training mode, rnd.py:28-31,49-59)
+    networks   predictor g and target g*, each a conv encoder like the world model's (model.encoder:
+               depth d, 2d, 4d, 8d, k4 s2 ELU -> E) + ReLU MLP E -> U -> U -> rnd_rep_dim (512), U = E,
+               both orthogonally initialised independently; g* is frozen (rnd.py:33-47,79)
+    loss       err(x) = mean_j (g(x)_j - g*(x)_j)^2 over the rep dims, then the batch mean (rnd.py:60-63)
+    reward     r_t = rnd_scale * err(x_t) / (sqrt(S) + 1e-8) on replay, with S the running variance of err
+               (urlb.RunningMoments; no mean subtraction, rnd.py:105-110), regressed by the method's reward
+               head on sg(feat_t); imagined reward = that head's prediction (gradient into the imagined
+               feature). No reward normalisation (momentum 1.0, rnd_dreamer.yaml:8); actor entropy 0 (:9).
+
+Deliberate differences from the official code:
+  * the official forward pass writes the normalised image back into the batch, so its reward pass
+    normalises twice (rnd.py:55,122-125); here both use the image normalised once;
+  * the frozen target gets no weight decay (the official optimiser also shrinks it by (1 - 1e-6) a step);
+  * one parameter snapshot per update (agent.py): the replay reward uses the predictor before its step.
+Pixels only (model.obs=pixels), like the official (obs_shape hard-coded to (3, 64, 64), rnd.py:76).
+Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..nets import ConvEncoder, preprocess_image
+from .urlb import (ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogonal_init, relu_mlp,
+                   units_or)
+
+Tensor = torch.Tensor
+
+
+def normalise_pixels(image: Tensor, clip: float = 5.0) -> Tensor:
+    """uint8 (N,3,H,W) -> per-channel batch-normalised floats clamped to [-clip, clip]."""
+    x = preprocess_image(image)
+    x = F.batch_norm(x, None, None, training=True, momentum=0.0, eps=1e-5)
+    return x.clamp(-clip, clip)
+
+
+class RNDNet(nn.Module):
+    """Conv encoder + ReLU MLP E -> U -> U -> R. (N,3,H,W) float -> (N,R)."""
+
+    def __init__(self, cfg, units: int, rep_dim: int):
+        super().__init__()
+        e = cfg.model.encoder
+        self.encoder = ConvEncoder(e.cnn_depth, e.cnn_kernel, 3, cfg.env.image_size)
+        self.head = relu_mlp(self.encoder.out_dim, rep_dim, units_or(units, self.encoder.out_dim), 2)
+        orthogonal_init(self)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.head(self.encoder(x))
+
+
+def rnd_error(predictor: nn.Module, target: nn.Module, x: Tensor) -> Tensor:
+    """err(x) = mean over rep dims of (g(x) - sg g*(x))^2. (N,3,H,W) -> (N,)."""
+    with torch.no_grad():
+        goal = target(x).float()
+    return (predictor(x).float() - goal).square().mean(-1)
+
+
+class RND(ReplayRewardHead, ExplorationBaseline):
+    name = "rnd"
+    paper_name = "RND"
+    reference = "Burda et al. 2019, Exploration by Random Network Distillation"
+    summary = "prediction error of a frozen random conv network on pixels, regressed by a reward head"
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        if cfg.model.obs != "pixels":
+            raise ValueError("method rnd works on pixels (as the official); set model.obs=pixels")
+        if self.pretraining:
+            mc = cfg.method
+            self.predictor = RNDNet(cfg, mc.baseline_units, mc.rnd_rep_dim)
+            self.target = RNDNet(cfg, mc.baseline_units, mc.rnd_rep_dim).requires_grad_(False)
+            self.err_moments = RunningMoments()
+            self.make_intr_head(cfg, feat_dim)
+
+    def aux_groups(self):
+        groups = super().aux_groups()
+        if self.pretraining:
+            groups["rnd"] = (["predictor"], self.cfg.model.wm_lr)
+            groups["intr_head"] = (["intr_head"], self.cfg.model.wm_lr)
+        return groups
+
+    def frozen_modules(self):
+        return super().frozen_modules() + (["method.target"] if self.pretraining else [])
+
+    def aux_losses(self, post, batch):
+        losses, metrics = super().aux_losses(post, batch)
+        if not self.pretraining:
+            return losses, metrics
+        image = batch["image"]                                               # (B,T,3,H,W) uint8
+        B, T = image.shape[:2]
+        x = normalise_pixels(image.flatten(0, 1))
+        err = rnd_error(self.predictor, self.target, x).view(B, T)           # (B,T)
+        losses["rnd"] = err.mean()
+        _, var = self.err_moments.update(err)
+        target = self.cfg.method.rnd_scale * err.detach() / (var.sqrt() + 1e-8)
+        losses["intr_head"] = self.intr_head_loss(post, target, torch.ones_like(target))
+        metrics["rnd_error"] = losses["rnd"].detach()
+        metrics["r_rnd_replay"] = target.mean()
+        return losses, metrics
+
+    def intrinsic_reward(self, traj, wm):
+        return self.imagined_replay_reward(traj)

@@ -1,0 +1,255 @@
+"""Pieces shared by the URL baselines (ICM, RND, Plan2Explore, APT, APS, CIC, LSD): not a method itself.
+
+Official facts (thu-ml/CEURL DMC_image, read at c213c29; /work/shared/notes/baselines-facts.md):
+
+orthogonal_init(module)       Linear / Conv weights orthogonal (ReLU gain for convs), zero biases
+                              (CEURL utils.py:60-70 `weight_init`).
+RunningMoments                running mean M and (biased, pooled) variance S of a batch stream
+                              (CEURL utils.py:278-297 `RMS`): with batch x of size b and n seen so far,
+                                  d  = mean(x) - M
+                                  M' = M + d * b / (n + b)
+                                  S' = (S * n + var(x) * b + d^2 * n * b / (n + b)) / (n + b)
+                                  n' = n + b          (n starts at 1e-4, M at 0, S at 1)
+                              `update(x)` returns the new (M, S) and keeps them pending; `commit()` stores
+                              them (the method calls it from `after_update`, i.e. only after an update
+                              whose losses were all finite).
+knn_entropy(rep, ...)         particle-based entropy reward (CEURL utils.py:300-348 `PBE`): for each row i
+                              of `rep` (P, D) the k smallest L2 distances d_i1..d_ik to the rows of
+                              `target` (default: rep itself, so the 0 self-distance is among the k); then
+                                  avg=True : r_i = mean_j max(d_ij / M - clip, 0)    (M: running mean of
+                                             all d, only if rms=True, else M = 1)
+                                  avg=False: r_i = max(d_ik / M - clip, 0)
+                                  log=True : r_i <- log(1 + r_i)
+                              The distances are computed in row chunks, so memory is chunk x P, not P x P
+                              (the official full 40 000^2 cdist is about 6.4 GB in fp32); the result is
+                              the same.
+ReplayRewardHead (mixin)      for ICM and RND, whose intrinsic reward is a function of REPLAY data
+                              (embeddings, pixels) that imagined states do not have: the official code
+                              writes it into the batch reward and lets the reward head (on detached
+                              features, grad_heads [decoder]) regress it; the imagined reward is that
+                              head's prediction, with gradient into the imagined feature
+                              (CEURL icm.py:102-111, rnd.py:127-135). Here the head is the method's own
+                              ScalarHead (F -> model.head_layers x model.head_units -> 1, unit-variance
+                              Normal NLL, own Adam at model.wm_lr), so the world model never has a reward
+                              head in pre-training.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch import nn
+
+from ..nets import ConvEncoder, ScalarHead, StreamNorm, unit_normal_nll
+from .base import Method
+
+Tensor = torch.Tensor
+
+
+# ---- init ------------------------------------------------------------------------------------------
+def orthogonal_init(module: nn.Module) -> nn.Module:
+    """Orthogonal weights (ReLU gain for convs), zero biases, on every Linear / Conv2d inside `module`."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.orthogonal_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.orthogonal_(m.weight, nn.init.calculate_gain("relu"))
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+    return module
+
+
+def relu_mlp(inp: int, out: int, hidden: int, layers: int) -> nn.Sequential:
+    """`layers` hidden Linear+ReLU layers of `hidden` units, then Linear(hidden -> out)."""
+    mods, dim = [], inp
+    for _ in range(layers):
+        mods += [nn.Linear(dim, hidden), nn.ReLU()]
+        dim = hidden
+    mods.append(nn.Linear(dim, out))
+    return nn.Sequential(*mods)
+
+
+def embed_dim(cfg) -> int:
+    """The encoder's output size E for this config (the world model builds the same encoder)."""
+    m = cfg.model
+    if m.obs == "pixels":
+        return ConvEncoder(m.encoder.cnn_depth, m.encoder.cnn_kernel, 3, cfg.env.image_size).out_dim
+    return m.encoder.mlp_units
+
+
+def units_or(value: int, default: int) -> int:
+    """method.baseline_units: 0 means the official width (`default`)."""
+    return default if value <= 0 else value
+
+
+# ---- running moments -------------------------------------------------------------------------------
+class RunningMoments(nn.Module):
+    """Running scalar mean M and variance S (CEURL `RMS`, formula in the module doc). Buffers are saved
+    with the agent. `update(x)` -> (M', S') from the committed state plus the flattened batch x;
+    `commit()` stores the last pending values."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("var", torch.ones((), dtype=torch.float64))
+        self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64))
+        self._pending = None
+
+    @torch.no_grad()
+    def update(self, x: Tensor):
+        x = x.detach().reshape(-1).double()
+        b = float(x.numel())
+        n = self.count
+        delta = x.mean() - self.mean
+        mean = self.mean + delta * b / (n + b)
+        var_x = x.var() if x.numel() > 1 else torch.zeros((), dtype=x.dtype, device=x.device)
+        var = (self.var * n + var_x * b + delta.square() * n * b / (n + b)) / (n + b)
+        self._pending = (mean, var, n + b)
+        return mean.float(), var.float()
+
+    @torch.no_grad()
+    def commit(self) -> None:
+        if self._pending is not None:
+            for buf, val in zip((self.mean, self.var, self.count), self._pending):
+                buf.copy_(val)
+            self._pending = None
+
+
+# ---- particle-based entropy ------------------------------------------------------------------------
+@torch.no_grad()
+def knn_distances(source: Tensor, k: int, target: Optional[Tensor] = None, chunk: int = 2048) -> Tensor:
+    """(P, D) source, (Q, D) target (default: source) -> (P, k) the k smallest L2 distances, ascending."""
+    target = source if target is None else target
+    source, target = source.float(), target.float()
+    if k > target.shape[0]:
+        raise ValueError(f"knn k={k} exceeds the number of points {target.shape[0]}; lower method.knn_k")
+    out = [torch.cdist(source[i:i + chunk], target).topk(k, dim=1, largest=False, sorted=True).values
+           for i in range(0, source.shape[0], chunk)]
+    return torch.cat(out, 0)
+
+
+@torch.no_grad()
+def knn_entropy(rep: Tensor, k: int, avg: bool = True, clip: float = 0.0, log: bool = True,
+                moments: Optional[RunningMoments] = None, target: Optional[Tensor] = None) -> Tensor:
+    """Particle-based entropy reward of each row of `rep` (P, D) -> (P,), detached (formula: module doc).
+    `moments` given: distances are divided by their running mean (official knn_rms=True)."""
+    dist = knn_distances(rep, k, target)                                  # (P, k)
+    if not avg:
+        dist = dist[:, -1:]
+    if moments is not None:
+        mean, _ = moments.update(dist)
+        dist = dist / mean
+    if clip >= 0.0:
+        dist = (dist - clip).clamp(min=0.0)
+    r = dist.mean(1)
+    return torch.log1p(r) if log else r
+
+
+# ---- replay-reward methods (ICM, RND) --------------------------------------------------------------
+class ReplayRewardHead:
+    """Mixin for a Method whose intrinsic reward is computed on replay data and regressed by a reward head.
+
+    The subclass builds `self.intr_head = ScalarHead(F, ...)` (use `make_intr_head`) and implements
+    `replay_reward(post, batch) -> (target (B,T), valid (B,T) float mask, losses, metrics)`; this mixin
+    adds the head's regression loss to the "intr_head" group and gives the imagined reward
+    head(feat) (gradient flows into the imagined feature, as in the official code)."""
+
+    def make_intr_head(self, cfg, feat_dim: int) -> None:
+        self.intr_head = ScalarHead(feat_dim, cfg.model.head_layers, cfg.model.head_units)
+        self.reward_norm = StreamNorm(cfg.method.reward_norm_momentum, enabled=cfg.method.reward_norm)
+
+    def intr_head_loss(self, post, target: Tensor, valid: Tensor) -> Tensor:
+        pred = self.intr_head(post["feat"].detach()).float()                 # (B,T)
+        nll = unit_normal_nll(pred, target.detach().float(), 0)
+        return (nll * valid).sum() / valid.sum().clamp(min=1)
+
+    def imagined_replay_reward(self, traj):
+        r = self.intr_head(traj["feat"]).float()                             # (H+1,N)
+        return self.reward_norm(r), {"r_intr_head": r.detach().mean()}
+
+
+def next_step_valid(batch) -> Tensor:
+    """(B, T-1) float mask of the transitions t -> t+1 inside one episode (obs t+1 is not a reset)."""
+    return (~batch["is_first"][:, 1:].bool()).float()
+
+
+def check_dim(x: Tensor, expected: int, what: str, fix: str) -> None:
+    if x.shape[-1] != expected:
+        raise ValueError(f"{what} has size {x.shape[-1]}, the method was built for {expected}; {fix}")
+
+
+
+# ---- the exploration baselines' common frame -------------------------------------------------------
+class ExplorationBaseline(Method):
+    """ICM, RND, Plan2Explore, APT. Pre-training: the method's modules and reward. Fine-tuning: the official
+    code turns these agents into a plain DreamerAgent (CEURL dreamer_finetune.py:110-124): the extrinsic
+    reward head, reward normalisation off, actor entropy model.actor_ent (1e-4, dreamer_finetune.yaml:58-60;
+    base.Method.actor_entropy), and world-model grad heads [decoder, reward] (the base class's
+    `official_finetune_heads`); the method's own networks are neither built nor copied."""
+
+    group = "exploration"
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        self.pretraining = self.phase == "pretrain"
+
+    def after_update(self, updates: int) -> None:
+        for mod in self.modules():
+            if isinstance(mod, RunningMoments):
+                mod.commit()
+
+
+# ---- the skill baselines' common pieces (APS, CIC, LSD; the skill plumbing itself is methods/diayn.py) ---
+def unit_skills(n: int, dim: int, device) -> Tensor:
+    """(n, K) skills w ~ N(0, I_K) / ||.||: uniform directions on the unit sphere (CEURL aps.py:97-105)."""
+    w = torch.randn(n, dim, device=device)
+    return w / w.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+
+
+def prev_skill_pairs(batch):
+    """Replay pairing of the skill methods, the one DIAYN uses (methods/diayn.py): obs t+1 was reached by
+    an action that skill[:, t] chose, so the transition t -> t+1 is labelled with skill[:, t].
+    -> (skill (B,T-1,K), valid (B,T-1) float: obs t+1 is not an episode start)."""
+    return batch["skill"][:, :-1], next_step_valid(batch)
+
+
+class SFCritic(nn.Module):
+    """Successor-feature critic (CEURL skill_utils.py:151-196 `SFActorCritic`): psi(x) = MLP(x -> K) with the
+    critic's shape (model.head_layers x model.head_units, ELU) and V(x) = psi(x) . w, where w is the skill,
+    the last K entries of the input x = cat(feat, w). (..., inp) -> (...). Trained like the scalar critic
+    (unit-variance Normal NLL of V against the lambda-return, i.e. MSE up to a constant factor)."""
+
+    def __init__(self, inp: int, skill_dim: int, layers: int, units: int):
+        super().__init__()
+        from ..nets import mlp
+        self.net = mlp(inp, skill_dim, layers, units)
+        self.skill_dim = skill_dim
+
+    def forward(self, x: Tensor) -> Tensor:
+        psi = self.net(x).float()
+        return (psi * x[..., -self.skill_dim:].float()).sum(-1)
+
+
+def use_sf_critic(behavior: nn.Module, skill_dim: int, cfg) -> nn.Module:
+    """Swap an ActorCritic's scalar critic (and its slow copy) for an SFCritic over the same inputs."""
+    import copy
+    inp = behavior.critic.net[0].in_features
+    behavior.critic = SFCritic(inp, skill_dim, cfg.model.head_layers, cfg.model.head_units)
+    behavior.slow_critic = copy.deepcopy(behavior.critic).requires_grad_(False)
+    return behavior
+
+
+class SkillBaseline:
+    """Mixin for APS, CIC, LSD (subclasses of methods/diayn.py DIAYN, whose skill schedule, replay key,
+    fine-tuning hand-over (copy + freeze `skill_net`) and fine-tuning modes they reuse)."""
+
+    group = "skill"
+    official_finetune_heads = ("decoder",)            # their agent YAMLs: grad_heads [decoder]
+
+    def after_update(self, updates: int) -> None:
+        super().after_update(updates)
+        for mod in self.modules():
+            if isinstance(mod, RunningMoments):
+                mod.commit()
