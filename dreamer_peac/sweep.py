@@ -66,7 +66,8 @@ def plan_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[in
     if opts.cpus_per_run <= 0 or opts.gpus_per_run < 0 or opts.retries < 0:
         raise ConfigError("--cpus-per-run must be > 0, --gpus-per-run and --retries >= 0")
     extra = run_words(overrides, opts)
-    ft_extra = run_words(finetune_overrides, opts)
+    # a fine-tuning starts from its snapshot's config, which holds the pre-training's words
+    ft_extra = run_words(list(overrides) + list(finetune_overrides), opts)
     root = str(Path(opts.root).resolve())  # workers may start in another folder
     stages: List[Stage] = []
     for method in methods:
@@ -156,7 +157,9 @@ def run_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int
         table = Table(stages, root / "sweep.csv", uuid.uuid4().hex[:12])
         submit(stages, table, opts)
         table.follow(opts.refresh_s)
-        print(table.render(), flush=True)
+        final = table.render()
+        if final != table.shown:  # a terminal already shows it
+            print(final, flush=True)
         if opts.report:
             report(root, table, opts)
         bad = [r for r in table.rows.values() if r.state != "done"]
@@ -228,6 +231,7 @@ class Table:
         self.rows = {s.run_dir: Row(s) for s in stages}
         self.csv_path = csv_path
         self.sweep_id = sweep_id
+        self.shown = ""  # the table as last drawn on a terminal
 
     def follow(self, refresh_s: float) -> None:
         """Wait for every submitted run, refreshing the table; returns when none is left."""
@@ -249,6 +253,7 @@ class Table:
             text = self.render()
             if live:
                 print("\033[2J\033[H" + text, flush=True)
+                self.shown = text
             else:
                 states = {r.stage.name: r.state for r in self.rows.values()}
                 for name, state in states.items():
