@@ -31,8 +31,11 @@ def _frames(suite: str, eid: int, steps: int, image_size: int) -> np.ndarray:
     obs, _ = env.reset(seed=0)
     frames = [obs["image"]]
     for _ in range(max(steps, 1) - 1):
-        obs, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        obs, _, terminated, truncated, _ = env.step(
+            rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
         frames.append(obs["image"])
+        if terminated or truncated:            # e.g. the A1 fell: the next frame starts anew
+            obs, _ = env.reset()
     env.close()
     return np.stack(frames)                   # (steps, 3, H, W)
 
@@ -61,8 +64,8 @@ def main(out_dir: str = "runs/env_demo", steps: int = 4, suites: Optional[Sequen
     suites = list(suites) if suites else list_suites("dmc")
     jobs = [(s, e.id, steps, image_size) for s in suites for e in get_suite(s).embodiments]
     for s in suites:
-        if get_suite(s).kind != "dmc":
-            raise ValueError(f"the demo covers DMC suites only; {s!r} is {get_suite(s).kind}")
+        if get_suite(s).kind not in ("dmc", "a1"):
+            raise ValueError(f"the demo covers DMC and A1 suites only; {s!r} is {get_suite(s).kind}")
     workers = max(1, min(int(workers), os.cpu_count() or 1, len(jobs)))
     if workers > 1:
         with mp.get_context("spawn").Pool(workers) as pool:

@@ -377,3 +377,47 @@ def test_camera_sees_the_robot():
     assert np.abs(frame.astype(int) - hidden.astype(int)).max(axis=-1).astype(bool).mean() > 0.03
     seg.close()
     env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Training on the suite
+# ---------------------------------------------------------------------------------------------
+TINY = ["preset=small", "env.episode_frames=60", "train.batch_size=4", "train.batch_length=8",
+        "train.train_every=40", "train.log_every=80", "train.replay_capacity=20000", "model.horizon=5",
+        "logger.progress=false", "logger.tensorboard=false"]
+
+
+def _jsonl(path):
+    import json
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def test_tiny_pretraining_run(tmp_path):
+    from dreamer_peac.cli import main
+    pre = tmp_path / "pre"
+    assert main(["pretrain", "method=peac_lbs", "suite=a1_disabled_heldout", *TINY,
+                 "train.seed_frames=80", "train.frames=160", "train.snapshot_frames=[160]",
+                 f"run_dir={pre}"]) == 0
+    assert (pre / "snapshots" / "160.pt").exists()
+    metrics = _jsonl(pre / "metrics.jsonl")
+    assert metrics and not any(k.startswith("episode/return") for m in metrics for k in m)
+
+
+@pytest.mark.slow
+def test_pretrain_finetune_eval_on_the_heldout_split(tmp_path):
+    """pretrain -> finetune (climb) with evaluation on the 9 training and 3 unseen failures -> eval."""
+    from dreamer_peac.cli import main
+    pre, ft, ev = tmp_path / "pre", tmp_path / "ft", tmp_path / "ev"
+    assert main(["pretrain", "method=peac_lbs", "suite=a1_disabled_heldout", *TINY,
+                 "train.seed_frames=80", "train.frames=240", f"run_dir={pre}"]) == 0
+    assert main(["finetune", f"snapshot={pre / 'snapshots' / '240'}", "task=climb", *TINY,
+                 "train.frames=160", "train.seed_frames=80", "train.eval_every=160",
+                 "train.eval_episodes=1", f"run_dir={ft}"]) == 0
+    rows = _jsonl(ft / "eval.jsonl")
+    assert sorted(r["embodiment_id"] for r in rows) == list(range(12))
+    assert {r["split"] for r in rows if r["embodiment_id"] >= 9} == {"unseen"}
+    assert all(np.isfinite(r["return_mean"]) and r["return_mean"] >= 0 for r in rows)
+    ckpt = sorted((ft / "checkpoints").glob("ckpt_*.pt"))[-1]
+    assert main(["eval", "--snapshot", str(ckpt), "--embodiments", "unseen", "--episodes", "1",
+                 "--out", str(ev)]) == 0
+    assert sorted(r["embodiment_id"] for r in _jsonl(ev / "eval.jsonl")) == [9, 10, 11]
