@@ -73,9 +73,10 @@ def no_simulation(monkeypatch):
     """Fails the test if a model is built or a physics step runs."""
     def fail(*a, **k):
         raise AssertionError("a model was built before the input was validated")
+    import dataclasses
     for name, dom in list(dmc_module.DOMAINS.items()):
-        monkeypatch.setitem(dmc_module.DOMAINS, name, dom.__class__(
-            dom.physics_cls, fail, dom.control_timestep, dom.state))
+        monkeypatch.setitem(dmc_module.DOMAINS, name, dataclasses.replace(dom, xml=fail))
+    monkeypatch.setattr(dmc_module, "_model_xml", fail)     # the cached MJCF text, too
 
 
 @pytest.mark.parametrize("args,kw,pattern", [
@@ -90,6 +91,11 @@ def no_simulation(monkeypatch):
     (("walker_mass", "walk", 0), {"episode_frames": 999}, r"episode_frames.*multiple.*999"),
     (("walker_mass", "walk", 0), {"action_repeat": 0}, r"action_repeat.*0"),
     (("walker_mass", "walk", 0), {"shadowsize": -1}, r"shadowsize.*-1"),
+    (("walker_length", "jump", 0), {}, r"unknown task 'jump'.*'flip'"),
+    (("cheetah_torso_length", "stand", 0), {}, r"unknown task 'stand'.*'run_backward'"),
+    (("walker_cheetah", "walker_stand+humanoid_run", 0), {}, r"names no robot.*\['walker', 'cheetah'\]"),
+    (("walker_humanoid", "walker_stand+humanoid_flip", 1), {}, r"unknown humanoid task 'flip'"),
+    (("walker_humanoid", "walker_stand+humanoid_stand", 2), {}, r"unknown embodiment id 2.*0\.\.1"),
 ])
 def test_bad_input_raises_before_simulation(no_simulation, args, kw, pattern):
     with pytest.raises(ValueError, match=pattern):
