@@ -9,8 +9,9 @@ loop), writes its curve as docs/learning/NAME.csv and NAME.png, prints one verdi
 a section to docs/results.md with the command, the config, the wall-clock and the machine.
 
 Running the same command again resumes an unfinished run (the trainer's resume) or, for a finished
-one, only re-analyses it; `--analyse` never trains. The wall-clock reported is the sum of the
-training sessions recorded in RUN/study_time.json (each session appends its own seconds).
+one, only re-analyses it; `--analyse` never trains (a run still in progress is reported as PARTIAL).
+The wall-clock reported is the sum of the training sessions recorded in RUN/study_time.json (each
+session that ends appends its own seconds; a killed session's time is not counted).
 
 Held-out discriminator accuracy (peac_disc_pixels): for every pre-training snapshot, fresh episodes
 (seeds never used in training, so not in replay) on each training embodiment e are collected with the
