@@ -146,6 +146,8 @@ class MethodConfig:
     knn_log: bool = True             # r <- log(1 + r)
     cic_temp: float = 0.5            # CIC contrastive temperature (cic_dreamer.yaml:29)
     lsd_scale: float = 1.0           # lsd.yaml:11
+    choreo_code_dim: int = 16        # Choreographer code size (choreo.yaml code_dim)
+    choreo_resample_every: int = 200  # updates between re-seeding unused codes; 0 = never (choreo.yaml)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from dreamer_peac.agent import Agent
 from dreamer_peac.config import load_config
 from dreamer_peac.methods import METHODS, describe_methods, make_method
 from dreamer_peac.methods.aps import lstsq_skill
+from dreamer_peac.methods.choreo import ChoreoBehavior, VQCodebookEMA
 from dreamer_peac.methods.cic import cic_loss
 from dreamer_peac.methods.lsd import skill_mask
 from dreamer_peac.methods.meta import MetaSkillBehavior
@@ -26,7 +27,7 @@ A, N_EMB = 3, 3
 OBS = {"image": ((3, 64, 64), np.uint8)}
 EXPLORATION = ["icm", "rnd", "plan2explore", "apt"]
 SKILLS = ["aps", "cic", "lsd"]
-BASELINES = EXPLORATION + SKILLS
+BASELINES = EXPLORATION + SKILLS + ["choreo"]
 BASE_TRANSFER = ["wm.encoder", "wm.rssm", "wm.decoder", "behavior.actor"]
 
 
@@ -446,6 +447,93 @@ def test_skill_round_trip_symmetric(name):
     assert torch.isfinite(metrics["meta_loss"])
 
 
+# ---- Choreographer ---------------------------------------------------------------------------------
+def test_vq_codebook_ema_hand_computed():
+    vq = VQCodebookEMA(2, 1, decay=0.5, eps=0.0)
+    vq.codes.copy_(torch.tensor([[0.0], [10.0]]))
+    vq.code_sum.copy_(vq.codes)
+    x = torch.tensor([[1.0], [2.0], [9.0]])
+    idx, code = vq.quantize(x)
+    assert idx.tolist() == [0, 0, 1] and code.flatten().tolist() == [0.0, 0.0, 10.0]
+    vq.stage(x, idx)
+    assert vq.codes.flatten().tolist() == [0.0, 10.0]     # pending until commit
+    vq.commit()
+    # n = 0.5 * [2, 1] = [1, .5]; s = 0.5 * [0, 10] + 0.5 * [3, 9] = [1.5, 9.5]; c = s / n
+    assert torch.allclose(vq.cluster_size, torch.tensor([1.0, 0.5]))
+    assert torch.allclose(vq.codes.flatten(), torch.tensor([1.5, 19.0]))
+    assert vq.usage.tolist() == [2.0, 1.0]
+
+
+def test_vq_resample_unused_code_from_the_farthest_rows():
+    vq = VQCodebookEMA(2, 1)
+    vq.codes.copy_(torch.tensor([[0.0], [10.0]]))
+    vq.usage.copy_(torch.tensor([0.0, 3.0]))               # code 0 unused since the last check
+    x = torch.tensor([[10.0], [10.0], [4.0]])              # only row 2 is away from every code
+    assert vq.resample(x) == 1
+    assert vq.codes.flatten().tolist() == [4.0, 10.0] and vq.usage.tolist() == [0.0, 0.0]
+
+
+def test_choreo_skill_reward_hand_computed():
+    m = method_for("choreo", "pretrain", "method.knn_k=2", "method.knn_clip=0.0", "model.rssm.deter=2",
+                   "method.choreo_code_dim=2", "method.num_skills=2")
+    m.skill_module.decoder = torch.nn.Identity()            # dec(c) = c
+    m.skill_module.codebook.codes.copy_(torch.tensor([[0.0, 0.0], [3.0, 4.0]]))
+    deter = torch.tensor([[[0.0, 0.0], [0.0, 0.0], [0.0, 2.0]]]).requires_grad_(True)   # (1, 3, 2)
+    skill = F.one_hot(torch.tensor([0, 1, 0]), 2).float()
+    r, _ = m.skill_reward(dict(deter=deter, extras={"skill": skill}), None)
+    code = torch.tensor([0.0, -5.0, -2.0])                 # -||c_z - h||
+    pbe = torch.tensor([0.0, 0.0, 1.0])                    # 2-NN mean distance, no log (knn_log false)
+    assert torch.allclose(r[0], code + pbe, atol=1e-5)
+    r.sum().backward()
+    assert deter.grad.abs().sum() > 0                      # the code term keeps its gradient
+
+
+def test_choreo_losses_fall():
+    m = method_for("choreo")
+    g = torch.Generator().manual_seed(0)
+    post = dict(feat=torch.randn(4, 8, 16, generator=g), deter=torch.randn(4, 8, 64, generator=g),
+                kl=torch.rand(4, 8, generator=g) * 3)
+    params = {gr: [p for n in names for p in m.get_submodule(n).parameters()]
+              for gr, (names, _) in m.aux_groups().items()}
+    assert set(params) == {"lbs", "skill_module"}
+    opts = {gr: torch.optim.Adam(ps, lr=1e-3) for gr, ps in params.items()}
+    first = None
+    for step in range(300):
+        losses, _ = m.aux_losses(post, {})
+        first = first or {gr: losses[gr].item() for gr in params}
+        for gr in params:
+            opts[gr].zero_grad()
+            losses[gr].backward(inputs=params[gr], retain_graph=True)
+            opts[gr].step()
+        m.after_update(step + 1)
+    floor = 0.5 * math.log(2 * math.pi)
+    assert losses["lbs"].item() - floor < 0.5 * (first["lbs"] - floor)
+    assert losses["skill_module"].item() < 0.5 * first["skill_module"]
+
+
+def test_choreo_round_trip():
+    pre, snapshot = pretrained("choreo")
+    assert isinstance(pre.behavior, ChoreoBehavior)
+    assert {"explorer_actor", "explorer_critic", "actor", "critic", "aux/lbs", "aux/skill_module"} <= set(pre.optims)
+    out, state = pre.policy(eval_obs(), None, "eval")      # the explorer acts; skills are not recorded
+    assert "skill" not in out and "skill" not in pre.replay_spec
+    feat = torch.randn(2, pre.wm.feat_dim)
+    a1, _, _ = pre.behavior.act(feat, {}, None, "eval")
+    assert torch.equal(a1, pre.behavior.explorer.actor(feat).mode())
+    ft = make_agent("choreo", "finetune", seed=1)
+    copied = ft.load_pretrained(snapshot)
+    assert copied == BASE_TRANSFER + ["method.skill_module"]
+    check_copied(pre, ft, copied)
+    assert torch.equal(ft.method.skill_module.codebook.codes, pre.method.skill_module.codebook.codes)
+    assert not any(p.requires_grad for p in ft.method.skill_module.parameters())
+    assert not any(k.startswith(("method.lbs", "behavior.explorer")) for k in ft.nets.state_dict())
+    assert isinstance(ft.behavior, MetaSkillBehavior) and ft.method.grad_heads() == ["decoder"]
+    metrics = ft.update(make_batch(reward=True, skill_dim=64))
+    assert torch.isfinite(metrics["meta_loss"])
+    out, _ = ft.policy(eval_obs(), None, "eval")
+    assert out["skill"].shape == (2, 64)
+
+
 # ---- registry ----------------------------------------------------------------------------------------
 def test_registry_and_describe():
     lines = describe_methods()
@@ -453,3 +541,26 @@ def test_registry_and_describe():
         cls = METHODS[name]
         assert cls.paper_name and cls.reference and cls.group in ("exploration", "skill")
         assert any(line.split()[0] == name and cls.paper_name in line for line in lines)
+
+
+# ---- through the command line (slow: rendering; `pytest -m slow`) ------------------------------------
+TINY_CLI = ["preset=small", "env.suite=walker_mass", "env.episode_frames=80", "train.batch_size=4",
+            "train.batch_length=8", "train.seed_frames=160", "train.train_every=40", "train.log_every=160",
+            "train.replay_capacity=20000", "model.horizon=5", "logger.progress=false",
+            "logger.tensorboard=false", "method.baseline_units=32"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", BASELINES)
+def test_cli_pretrain_finetune_eval(tmp_path, name):
+    from dreamer_peac.cli import main
+
+    pre, ft = tmp_path / "pre", tmp_path / "ft"
+    assert main(["pretrain", f"method={name}", *TINY_CLI, "train.frames=320", "train.snapshot_frames=[320]",
+                 f"run_dir={pre}"]) == 0
+    assert main(["finetune", f"snapshot={pre / 'snapshots' / '320'}", "task=walk", "train.frames=320",
+                 "train.seed_frames=160", "train.eval_every=320", "train.eval_episodes=1",
+                 "logger.progress=false", "logger.tensorboard=false", f"run_dir={ft}"]) == 0
+    assert (ft / "eval.jsonl").read_text().strip()
+    log = (ft / "run.log").read_text()
+    assert "copied" in log and ("method.skill_net" in log) == (name in SKILLS)

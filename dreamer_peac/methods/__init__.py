@@ -7,7 +7,7 @@ from typing import Dict, List, Type
 from . import dreamer, lbs, peac, peac_lbs
 from . import diayn, peac_diayn
 from . import apt, icm, plan2explore, rnd   # baselines (issue 11)
-from . import aps, cic, lsd
+from . import aps, choreo, cic, lsd
 from .base import Method
 
 # >>> skill-method engineer: import your modules above (e.g. `from . import diayn, peac_diayn`) and add
@@ -28,6 +28,7 @@ _CLASSES = [
     aps.APS,
     cic.CIC,
     lsd.LSD,
+    choreo.Choreographer,
 ]
 
 METHODS: Dict[str, Type[Method]] = {cls.name: cls for cls in _CLASSES}
