@@ -564,3 +564,19 @@ def test_cli_pretrain_finetune_eval(tmp_path, name):
     assert (ft / "eval.jsonl").read_text().strip()
     log = (ft / "run.log").read_text()
     assert "copied" in log and ("method.skill_net" in log) == (name in SKILLS)
+
+
+# ---- parity with the official modules (needs a CEURL checkout: CEURL_DMC_IMAGE=/path/to/DMC_image) ---
+@pytest.mark.skipif(not __import__("os").environ.get("CEURL_DMC_IMAGE"), reason="CEURL_DMC_IMAGE not set")
+def test_parity_with_official_modules():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "parity_baselines.py"
+    out = subprocess.run([sys.executable, str(script), "--official", os.environ["CEURL_DMC_IMAGE"]],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    worst = float(out.stdout.strip().splitlines()[-1].split("=")[1])
+    assert worst <= 1e-4

@@ -1,0 +1,246 @@
+"""Parity of the URL baselines' building blocks against the official CEURL modules (issue 11).
+
+    python benchmarks/parity_baselines.py --official /path/to/CEURL/DMC_image
+
+The official code is imported from the given path (see benchmarks/parity_official.py `load_official`;
+nothing of it is copied here). Module by module, at small sizes, fp32 on CPU, with the official weights
+copied into ours, each quantity is compared as rel_err = max|ours - official| / max(max|official|, 1e-12):
+
+    PBE       utils.PBE (+ utils.RMS) vs urlb.knn_entropy (+ RunningMoments) with each method's settings,
+              two consecutive calls (the running mean carries over)
+    RMS       utils.RMS vs urlb.RunningMoments over three batches (mean, variance)
+    ICM       icm.ICM forward error and log(1 + err) reward vs icm.icm_error
+    RND       the pixel normalisation (BatchNorm2d(affine=False) in training mode, clamp 5) vs rnd.normalise_pixels
+    P2E       plan2explore.Disagreement: training error and disagreement vs plan2explore.Ensemble
+    APS       aps.APS phi (normalised and raw) and the APS loss vs aps.APSNet
+    CIC       cic.CIC query / key vs cic.CICNet; the contrastive loss DEVIATES (exact negatives vs the
+              official e^{1/tau} subtraction; see methods/cic.py)
+    LSD       lsd.LSD phi after the power iterations have converged (eval mode) vs lsd.LSDNet; the imagined
+              reward DEVIATES (the official shifts along the batch axis); its twin applies the official
+              formula batch-major (shift along time) and compares with ours one index later
+              (our r_t rewards the step that arrives at t)
+    VQ-EMA    choreo.NearestEmbedEMA: nearest codes and three EMA steps vs choreo.VQCodebookEMA
+
+Rows marked DEVIATES do not count towards the last line `parity_max_rel_err=X` (goal <= 1e-4).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import types
+from pathlib import Path
+from typing import List, Tuple
+
+import torch
+import torch.nn.functional as F
+
+REPO = Path(__file__).resolve().parent.parent
+for p in (REPO, REPO / "benchmarks"):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+from dreamer_peac.methods import aps, choreo, cic, icm, lsd, plan2explore, rnd, urlb  # noqa: E402
+from parity_official import load_official  # noqa: E402
+
+TOL = 1e-4
+Row = Tuple[str, float, str]          # (quantity, rel_err, deviation reason or "")
+
+
+def rel_err(a, b) -> float:
+    a, b = torch.as_tensor(a).double(), torch.as_tensor(b).double()
+    if a.shape != b.shape:
+        raise ValueError(f"shape mismatch {tuple(a.shape)} vs {tuple(b.shape)}")
+    return float((a - b).abs().max() / max(float(b.abs().max()), 1e-12))
+
+
+def copy_linears(src: torch.nn.Module, dst: torch.nn.Module) -> None:
+    """Copy the Linear layers of `src` into those of `dst`, in order (same shapes)."""
+    a = [m for m in src.modules() if isinstance(m, torch.nn.Linear)]
+    b = [m for m in dst.modules() if isinstance(m, torch.nn.Linear)]
+    assert len(a) == len(b), (len(a), len(b))
+    for x, y in zip(a, b):
+        y.weight.data.copy_(x.weight.data)
+        y.bias.data.copy_(x.bias.data)
+
+
+def pbe_rows(off) -> List[Row]:
+    rows = []
+    g = torch.Generator().manual_seed(0)
+    settings = {"apt": (12, True, False, 0.0, True), "aps": (12, True, True, 1e-4, True),
+                "cic": (16, True, True, 5e-4, True), "choreo": (30, True, False, 1e-4, False)}
+    for name, (k, avg, rms, clip, log) in settings.items():
+        pbe = off.utils.PBE(off.utils.RMS("cpu"), clip, k, avg, rms, "cpu")
+        moments = urlb.RunningMoments() if rms else None
+        for call in range(2):
+            rep = torch.randn(300, 8, generator=g) * (1 + call)
+            theirs = pbe(rep, cdist=True, apply_log=log).squeeze(-1)
+            ours = urlb.knn_entropy(rep, k, avg, clip, log, moments)
+            if moments is not None:
+                moments.commit()
+            rows.append((f"PBE/{name} call {call}", rel_err(ours, theirs), ""))
+    return rows
+
+
+def rms_rows(off) -> List[Row]:
+    g = torch.Generator().manual_seed(1)
+    theirs, ours, rows = off.utils.RMS("cpu"), urlb.RunningMoments(), []
+    for i in range(3):
+        x = torch.randn(64, 1, generator=g) * 3 + i
+        m_off, s_off = theirs(x)
+        m, s = ours.update(x)
+        ours.commit()
+        rows.append((f"RMS/mean batch {i}", rel_err(m, m_off.squeeze()), ""))
+        rows.append((f"RMS/var batch {i}", rel_err(s, s_off.squeeze()), ""))
+    return rows
+
+
+def icm_rows(off) -> List[Row]:
+    E, A, U = 32, 4, 48
+    torch.manual_seed(2)
+    theirs = off.icm.ICM(E, A, U)
+    ours = icm.ForwardModel(E, A, U)
+    copy_linears(theirs.forward_net, ours)
+    embed, action = torch.randn(3, 6, E), torch.rand(3, 6, A) * 2 - 1
+    fwd, _ = theirs(embed[:, :-1].reshape(-1, E), action[:, 1:].reshape(-1, A), embed[:, 1:].reshape(-1, E))
+    err = icm.icm_error(ours, embed, action).reshape(-1)
+    return [("ICM/forward error", rel_err(err, fwd.squeeze(-1)), ""),
+            ("ICM/reward log(1+err)", rel_err(torch.log1p(err), torch.log(fwd.squeeze(-1) + 1.0)), "")]
+
+
+def rnd_rows(off) -> List[Row]:
+    img = torch.randint(0, 256, (16, 3, 64, 64), dtype=torch.uint8, generator=torch.Generator().manual_seed(3))
+    bn = torch.nn.BatchNorm2d(3, affine=False).train()       # the official RND input normalisation
+    theirs = torch.clamp(bn(img.float() / 255.0 - 0.5), -5.0, 5.0)
+    return [("RND/pixel normalisation", rel_err(rnd.normalise_pixels(img), theirs), "")]
+
+
+def p2e_rows(off) -> List[Row]:
+    Fd, A, E, U = 24, 4, 32, 40
+    torch.manual_seed(4)
+    theirs = off.plan2explore.Disagreement(Fd, A, U, n_models=5, pred_dim=E)
+    ours = plan2explore.Ensemble(Fd, A, E, U, 5)
+    for a, b in zip(theirs.ensemble, ours.models):
+        copy_linears(a, b)
+    feat, action, nxt = torch.randn(50, Fd), torch.randn(50, A), torch.randn(50, E)
+    err_off = theirs(feat, action, nxt)                                # (50, M)
+    err = (nxt[None] - ours(feat, action)).norm(dim=-1).T              # (50, M)
+    dis = plan2explore.disagreement(ours(feat, action))
+    return [("P2E/training error", rel_err(err, err_off), ""),
+            ("P2E/disagreement", rel_err(dis, theirs.get_disagreement(feat, action)), "")]
+
+
+def aps_rows(off) -> List[Row]:
+    Fd, K, U = 24, 5, 40
+    torch.manual_seed(5)
+    theirs = off.aps.APS(Fd, K, U)
+    ours = aps.APSNet(Fd, K, U)
+    copy_linears(theirs, ours)
+    feat = torch.randn(60, Fd)
+    skill = urlb.unit_skills(60, K, "cpu")
+    loss_off = -torch.einsum("bi,bi->b", skill, theirs(feat)).mean()
+    loss = -(skill * ours(feat)).sum(-1).mean()
+    return [("APS/phi", rel_err(ours(feat), theirs(feat)), ""),
+            ("APS/phi raw", rel_err(ours(feat, norm=False), theirs(feat, norm=False)), ""),
+            ("APS/loss", rel_err(loss, loss_off), "")]
+
+
+def cic_rows(off) -> List[Row]:
+    Fd, K, U = 24, 5, 40
+    torch.manual_seed(6)
+    theirs = off.cic.CIC(Fd, K, U, True)
+    ours = cic.CICNet(Fd, K, U)
+    copy_linears(theirs.state_net, ours.state_net)
+    copy_linears(theirs.pred_net, ours.pred_net)
+    copy_linears(theirs.skill_net, ours.skill_proj)
+    s, s2, w = torch.randn(80, Fd), torch.randn(80, Fd), urlb.unit_skills(80, K, "cpu")
+    q_off, k_off = theirs(s, s2, w)
+    q, k = ours.query(w), ours.key(s, s2)
+    agent = types.SimpleNamespace(temp=0.5, cic=theirs)
+    loss_off, _ = off.cic.CICAgent.compute_cpc_loss(agent, s, s2, w)
+    loss = cic.cic_loss(q, k, 0.5)
+    why = "exact negatives sum_{j!=i}; official subtracts e^{1/tau} from the full sum (methods/cic.py)"
+    return [("CIC/query", rel_err(q, q_off), ""), ("CIC/key", rel_err(k, k_off), ""),
+            ("CIC/contrastive loss", rel_err(loss.mean(), loss_off.mean()), why)]
+
+
+def lsd_rows(off) -> List[Row]:
+    Fd, K, U = 24, 6, 40
+    torch.manual_seed(7)
+    theirs = off.lsd.LSD(Fd, K, U)
+    ours = lsd.LSDNet(Fd, K, U)
+    a = [m for m in theirs.modules() if isinstance(m, torch.nn.Linear)]
+    b = [m for m in ours.modules() if isinstance(m, torch.nn.Linear)]
+    for x, y in zip(a, b):
+        y.parametrizations.weight.original.data.copy_(x.weight_orig.data)
+        y.bias.data.copy_(x.bias.data)
+    x = torch.randn(40, Fd)
+    for _ in range(300):                       # converge both power iterations (their update orders differ)
+        theirs(x), ours(x)
+    theirs.eval(), ours.eval()
+    rows = [("LSD/phi (converged spectral norm)", rel_err(ours(x), theirs(x)), "")]
+    # imagined reward: seq (T, B) time-major, one-hot skills per rollout
+    T, B = 5, 4
+    feat = torch.randn(T, B, Fd)
+    skill = F.one_hot(torch.arange(B) % K, K).float()
+    agent = types.SimpleNamespace(lsd=theirs, skill_dim=K, lsd_scale=1.0)
+    seq = {"feat": feat, "skill": skill[None].expand(T, B, K)}
+    r_off = off.lsd.LSDDreamerAgent.compute_intr_reward(agent, seq, 0).squeeze(-1)        # (T, B)
+    method = types.SimpleNamespace(skill_net=ours, cfg=types.SimpleNamespace(method=types.SimpleNamespace(lsd_scale=1.0)),
+                                   reward_norm=lambda r: r)
+    r, _ = lsd.LSD.intrinsic_reward(method, dict(feat=feat, extras={"skill": skill}), None)    # (T, B)
+    rows.append(("LSD/imagined reward", rel_err(r, r_off),
+                 "official shifts along the batch axis of the time-major seq (methods/lsd.py)"))
+    seq_bm = {"feat": feat.transpose(0, 1), "skill": skill[:, None].expand(B, T, K)}         # batch-major
+    r_bm = off.lsd.LSDDreamerAgent.compute_intr_reward(agent, seq_bm, 0).squeeze(-1).T      # (T, B)
+    rows.append(("LSD/imagined reward[official along time, one step later]", rel_err(r[1:], r_bm[:-1]), ""))
+    return rows
+
+
+def vq_rows(off) -> List[Row]:
+    K, C = 8, 3
+    torch.manual_seed(8)
+    theirs = off.choreo.NearestEmbedEMA(K, C)
+    ours = choreo.VQCodebookEMA(K, C)
+    ours.codes.copy_(theirs.weight.T)
+    ours.code_sum.copy_(theirs.embed_avg.T)
+    rows = []
+    for step in range(3):
+        x = torch.rand(100, C) * 1.5
+        idx, code = ours.quantize(x)
+        res, argmin = theirs(x, training=True)
+        ours.stage(x, idx)
+        ours.commit()
+        rows.append((f"VQ/nearest code step {step}", float((idx != argmin).float().mean()), ""))
+        rows.append((f"VQ/quantised step {step}", rel_err(x + (code - x).detach(), res), ""))
+        rows.append((f"VQ/codes after EMA step {step}", rel_err(ours.codes, theirs.weight.T), ""))
+        rows.append((f"VQ/cluster size step {step}", rel_err(ours.cluster_size, theirs.cluster_size), ""))
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--official", required=True, help="the DMC_image/ folder of a CEURL checkout")
+    args = p.parse_args(argv)
+    off = load_official(args.official)
+    for short, mod in (("icm", "agent.icm"), ("plan2explore", "agent.plan2explore"), ("aps", "agent.aps"),
+                       ("cic", "agent.cic"), ("lsd", "agent.lsd"), ("choreo", "agent.choreo")):
+        setattr(off, short, importlib.import_module(mod))
+    rows = []
+    for fn in (pbe_rows, rms_rows, icm_rows, rnd_rows, p2e_rows, aps_rows, cic_rows, lsd_rows, vq_rows):
+        with torch.no_grad():
+            rows += fn(off)
+    width = max(len(q) for q, _, _ in rows)
+    worst = 0.0
+    for q, err, why in rows:
+        if why:
+            print(f"{q:<{width}}  {err:.3e}  DEVIATES: {why}")
+        else:
+            worst = max(worst, err)
+            print(f"{q:<{width}}  {err:.3e}  {'ok' if err <= TOL else 'FAIL'}")
+    print(f"parity_max_rel_err={worst:.3e}")
+    return 0 if worst <= TOL else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
