@@ -36,6 +36,9 @@ Fine-tuning (choreo.py:340-350,502-514)
     (methods/meta.py `MetaSkillBehavior`, the official `MetaCtrlAC`, skill_utils.py:199-377); extrinsic
     reward head, world-model grad heads [decoder], no reward normalisation, entropies 1e-4.
 
+Source: the CEURL re-implementation (agent/choreo.py). The paper's own Choreographer numbers come from
+the authors' repository (mazpie/choreographer, PEAC appendix), which this code was not checked against.
+
 Deliberate differences from the official code:
   * no "reward smoothing" in fine-tuning: the official skips all behaviour training until a replay batch
     holds a reward > 1e-4, and until then (and during the 4000 seed frames) acts with the skill actor on a
@@ -203,9 +206,10 @@ class ChoreoBehavior(ActorCritic):
 class Choreographer(Method):
     name = "choreo"
     paper_name = "Choreographer"
-    group = "skill"
+    group = "exploration"      # the paper's tables list it with the exploration baselines (it uses both)
     reference = "Mazzaglia et al. 2022, Choreographer: Learning and Adapting Skills in Imagination"
-    summary = "LBS explorer + VQ codebook skills on deter + skill policy in imagination; meta-controller"
+    summary = ("exploration + skills: LBS explorer, VQ codebook skills on deter, skill policy in "
+               "imagination; meta-controller")
     official_finetune_heads = ("decoder",)                  # choreo.yaml grad_heads [decoder]
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
