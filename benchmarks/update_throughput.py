@@ -114,13 +114,41 @@ def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int, de
     return times
 
 
+PHASES = {"wm.loss": "world-model forward (encoder, RSSM observe, decoder, heads)",
+          "method.wm_losses": "method losses on the world model (e.g. PEAC's discriminator)",
+          "method.aux_losses": "method regressors (LBS head, DIAYN discriminator) forward",
+          "behavior.losses": "imagination rollout + reward + returns + actor/critic losses forward",
+          "agent._step": "every backward pass, clipping and optimiser steps"}
+
+
 def profile(agent: Agent, batch, top: int) -> None:
-    from torch.profiler import ProfilerActivity, profile as tprofile
+    """Top ops of one update by self time, and the time of each phase (labelled by wrapping the agent's
+    public pieces with record_function here; nothing in the agent is edited)."""
+    from torch.profiler import ProfilerActivity, profile as tprofile, record_function
+
+    def label(obj, attr, name):
+        fn = getattr(obj, attr)
+
+        def wrapped(*a, **k):
+            with record_function(name):
+                return fn(*a, **k)
+        setattr(obj, attr, wrapped)
+
+    for name in PHASES:
+        owner, attr = name.split(".")
+        label({"wm": agent.wm, "method": agent.method, "behavior": agent.behavior, "agent": agent}[owner],
+              attr, name)
     acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if agent.device.type == "cuda" else [])
     with tprofile(activities=acts, record_shapes=False) as prof:
         agent.update(batch)
     key = "self_cuda_time_total" if agent.device.type == "cuda" else "self_cpu_time_total"
-    print(prof.key_averages().table(sort_by=key, row_limit=top))
+    events = prof.key_averages()
+    print(events.table(sort_by=key, row_limit=top))
+    total = sum(e.self_cpu_time_total for e in events)
+    print(f"{'phase':<20} {'CPU total ms':>12} {'share':>6}  what")
+    for e in events:
+        if e.key in PHASES:
+            print(f"{e.key:<20} {e.cpu_time_total / 1000:12.1f} {e.cpu_time_total / total:6.1%}  {PHASES[e.key]}")
 
 
 def main(argv=None):
