@@ -32,6 +32,11 @@ def test_registry_is_the_papers_set():
         assert s.pretrain_task == s.tasks[0]
         for t in s.tasks:
             assert envs.gym_id(s.name, t) in gym.registry
+    e = gym.make("dreamer_peac/walker_humanoid-walker_run.humanoid_walk-v0", embodiment_id=1,
+                 episode_frames=8)
+    _, info = e.reset(seed=0)
+    assert info["robot"] == "humanoid" and info["robot_task"] == "walk"
+    e.close()
 
 
 @pytest.mark.parametrize("task,pattern", [
