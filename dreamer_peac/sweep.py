@@ -160,12 +160,11 @@ def run_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int
         final = table.render()
         if final != table.shown:  # a terminal already shows it
             print(final, flush=True)
-        if opts.report:
-            report(root, table, opts)
+        reported = report(root, table, opts) if opts.report else True
         bad = [r for r in table.rows.values() if r.state != "done"]
         for r in bad:
             print(f"[sweep] {r.stage.name}: {r.state}: {r.note}", file=sys.stderr)
-        return 1 if bad else 0
+        return 1 if bad or not reported else 0
     finally:
         if started_ray:
             ray.shutdown()
@@ -206,14 +205,21 @@ def submit(stages: Sequence[Stage], table: "Table", opts: SweepOptions) -> None:
         row.state = "waiting" if upstream is not None else "queued"
 
 
-def report(root: Path, table: "Table", opts: SweepOptions) -> None:
+def report(root: Path, table: "Table", opts: SweepOptions) -> bool:
+    """The report over the sweep folder; a failure is printed (the runs stay as they are), not raised."""
     from .analysis.report import run_report
 
     if not any(r.state == "done" and r.stage.phase == "finetune" for r in table.rows.values()):
         print("[sweep] no fine-tuning run finished; no report", file=sys.stderr)
-        return
-    summary = run_report(root, root / "report", reps=opts.report_reps, log=lambda msg: None)
+        return True
+    try:
+        summary = run_report(root, root / "report", reps=opts.report_reps, log=lambda msg: None)
+    except Exception as exc:  # noqa: BLE001 - hours of runs must not end in a traceback
+        print(f"[sweep] the report failed ({type(exc).__name__}: {exc}); the runs are complete, retry with "
+              f"`dreamer-peac report {root}`", file=sys.stderr)
+        return False
     print(f"[sweep] report of {summary.get('runs_used')} fine-tuning runs: {root / 'report'}")
+    return True
 
 
 @dataclass
