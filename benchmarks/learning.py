@@ -208,7 +208,7 @@ def dreamer_walker_stand(args) -> str:
     run = args.runs / "dreamer_walker_stand"
     words = [*COMMON, "task=stand", f"embodiments={STAND_ID}", f"env.eval_embodiments={STAND_ID}",
              "train.frames=100000", "train.eval_every=10000", "train.eval_episodes=5", "train.train_every=30",
-             "train.snapshot_frames=[]", f"seed={args.seed}"]
+             "train.snapshot_frames=[]", f"seed={args.seed}", *args.set]
     wall = train_run("train", words, run) if not args.analyse else time_of(run)
     evals = read_jsonl(run / "eval.jsonl")
     by_frame: Dict[int, List[float]] = {}
@@ -272,7 +272,7 @@ def heldout_discriminator(snapshot: Path, episodes: int, max_steps: int, seed: i
 def peac_disc_pixels(args) -> str:
     run = args.runs / "peac_disc_pixels"
     words = [*COMMON, "method=peac_lbs", "train.frames=30000", "train.train_every=30",
-             "train.snapshot_frames=[4000,10000,20000]", f"seed={args.seed}"]
+             "train.snapshot_frames=[4000,10000,20000]", f"seed={args.seed}", *args.set]
     wall = train_run("pretrain", words, run) if not args.analyse else time_of(run)
     out = run / "heldout.jsonl"
     done = {r["frame"] for r in read_jsonl(out)}
@@ -340,7 +340,7 @@ def pretrain_helps(args) -> str:
     snap = snaps[-1]
     sched = [*COMMON, "task=stand", "env.embodiments=train", f"env.eval_embodiments={STAND_ID}",
              "train.frames=20000", "train.eval_every=5000", "train.eval_episodes=3", "train.train_every=30",
-             "train.snapshot_frames=[]", f"seed={args.seed}"]
+             "train.snapshot_frames=[]", f"seed={args.seed}", *args.set]
     ft_words = [*sched, f"snapshot={snap}"]
     sc_words = [*sched, "method=dreamer"]
     wall_ft = train_run("finetune", ft_words, args.runs / "pretrain_helps_finetune") if not args.analyse \
@@ -361,9 +361,10 @@ def pretrain_helps(args) -> str:
         f"{args.seed}")
     f_last = ft[max(ft)] if ft else float("nan")
     s_last = sc[max(sc)] if sc else float("nan")
-    verdict = (f"fine-tuned {f_last:.0f} vs scratch {s_last:.0f} at 20k frames (mass 1.0, stand, seed {args.seed}, "
-               f"pre-training {int(snap.stem)} frames): pre-training {'helped' if f_last > s_last else 'did not help'} "
-               "in this one seed")
+    f_at, s_at = (max(ft) if ft else 0), (max(sc) if sc else 0)
+    verdict = (f"fine-tuned {f_last:.0f} (at {f_at} frames) vs scratch {s_last:.0f} (at {s_at} frames), mass 1.0 "
+               f"stand, seed {args.seed}, pre-training {int(snap.stem)} frames: fine-tuned "
+               f"{'above' if f_last > s_last else 'not above'} scratch (one seed, 3 eval episodes: no significance)")
     def fmt(v):
         return "" if v == "" else f"{v:.1f}"
 
@@ -387,6 +388,9 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "learning", help="run folders (default runs/learning)")
     p.add_argument("--docs", type=Path, default=ROOT / "docs", help="where results.md and learning/ go")
     p.add_argument("--analyse", action="store_true", help="only analyse the existing run folders")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="config overrides applied last to every run of the study (e.g. a quick smoke run); "
+                        "they are listed in the results section")
     args = p.parse_args(argv)
     args.command = "python benchmarks/learning.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     args.runs, args.docs = args.runs.resolve(), args.docs.resolve()
