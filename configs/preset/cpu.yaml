@@ -13,8 +13,12 @@
 # per-op dispatch), so this size costs ~15% more than `small` for 3x the parameters and a 4x
 # larger latent. With two torch threads on the loaded machine an update took 20x longer (threads
 # waiting on each other behind other jobs), so the learning studies use train.threads=1.
-# At one update per 30 frames, 100k frames = ~3200 updates: ~60 CPU minutes of updates plus the
-# env and evaluation (the budget that fits 90 minutes of a shared 2-core machine).
+# Collection from pixels, same machine: one agent step (2 control steps + a software-rendered EGL frame)
+# 25.7 CPU ms with the model's shadow map, 16.9 ms with env.shadowsize=512, plus 1.9 ms acting at this
+# size (bf16; 1.3 ms fp32): about 100 frames/s per core with no updates.
+# At one update per 30 frames (benchmarks/learning.py), 100k frames = ~3200 updates: ~60 CPU minutes of
+# updates plus ~25 of env and evaluation, i.e. ~85 minutes of one idle core (one torch thread). On the
+# loaded team machine (load 6-17) a study got 0.15-0.5 of a core and took several times that.
 model:
   rssm: {deter: 128, hidden: 128, stoch: 16, classes: 16}
   encoder: {cnn_depth: 12, mlp_layers: 2, mlp_units: 128}
