@@ -97,6 +97,8 @@ def test_a_plain_install_ships_the_presets(tmp_path):
     zipfile.ZipFile(wheel).extractall(site)
     code = ("import dreamer_peac.config as c; from pathlib import Path; "
             f"assert Path(c.CONFIG_DIR) == Path({str(site)!r}) / 'dreamer_peac' / 'configs', c.CONFIG_DIR; "
+            "from dreamer_peac.analysis.experts import DEFAULT_EXPERTS as e; assert e.is_file() and "
+            "Path(c.CONFIG_DIR) in e.parents, e; "
             "cfg = c.load_config(['preset=small', 'method=peac_diayn']); print(cfg.model.rssm.stoch, cfg.method.actor_ent)")
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(site)})

@@ -16,10 +16,10 @@ from typing import Dict, Optional
 
 import yaml
 
+from ..config import CONFIG_DIR
 from .runs import ReportError
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_EXPERTS = REPO_ROOT / "configs" / "experts.yaml"
+DEFAULT_EXPERTS = CONFIG_DIR / "experts.yaml"  # shipped in a wheel too (setup.py)
 
 
 @dataclass
