@@ -309,13 +309,19 @@ def _check_int(name: str, value, minimum: int) -> int:
 
 
 _LIVE: "weakref.WeakSet[A1Env]" = weakref.WeakSet()
+_EXIT_HOOK = False
 
 
-@atexit.register
 def _close_live() -> None:
-    """Frees the renderers before the interpreter tears down the GL modules (else noise on exit)."""
+    """Frees the renderers before the interpreter tears down the GL modules (else noise on exit).
+
+    Registered when the first renderer is made, i.e. after mujoco's GL module registered its own exit
+    hook (which terminates the EGL display); exit hooks run last-in first-out, so this one runs first."""
     for env in list(_LIVE):
-        env.close()
+        try:
+            env.close()
+        except Exception:   # noqa: BLE001 (best effort at exit: the GL driver may be gone)
+            pass
 
 
 def make_a1_env(suite_spec, embodiment, task: str, **kw) -> "A1Env":
@@ -440,6 +446,10 @@ class A1Env(gym.Env):
         """The ``track`` camera now: (H, W, 3) uint8, upright."""
         if self._renderer is None:
             self._renderer = self._mj.Renderer(self.model, self._size, self._size)
+            global _EXIT_HOOK
+            if not _EXIT_HOOK:
+                atexit.register(_close_live)
+                _EXIT_HOOK = True
             _LIVE.add(self)
         self._renderer.update_scene(self.data, camera=CAMERA)
         return self._renderer.render()
@@ -474,7 +484,7 @@ class A1Env(gym.Env):
         self._prev_action[:] = 0.0
         self._elapsed = 0
         self._needs_reset = False
-        info = dict(self._info)
+        info = self._new_info()
         info["obstacles"] = [dict(o) for o in self.layout.obstacles]
         return self._observe(), info
 
@@ -501,10 +511,16 @@ class A1Env(gym.Env):
         terminated = reason is not None
         truncated = (not terminated) and self._elapsed >= self._max_steps
         self._needs_reset = terminated or truncated
-        info = dict(self._info)
+        info = self._new_info()
         if terminated:
             info["fall"] = reason
         return self._observe(), (0.0 if self.reward_free else float(reward)), terminated, truncated, info
+
+    def _new_info(self) -> dict:
+        """A fresh info dict (nothing shared between calls)."""
+        info = dict(self._info)
+        info["embodiment_params"] = dict(self.embodiment.params)
+        return info
 
     def render(self):
         """The last observed frame as (H, W, 3) uint8."""

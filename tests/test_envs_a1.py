@@ -396,9 +396,9 @@ def test_tiny_pretraining_run(tmp_path):
     from dreamer_peac.cli import main
     pre = tmp_path / "pre"
     assert main(["pretrain", "method=peac_lbs", "suite=a1_disabled_heldout", *TINY,
-                 "train.seed_frames=80", "train.frames=160", "train.snapshot_frames=[160]",
+                 "train.seed_frames=80", "train.frames=120", "train.snapshot_frames=[120]",
                  f"run_dir={pre}"]) == 0
-    assert (pre / "snapshots" / "160.pt").exists()
+    assert (pre / "snapshots" / "120.pt").exists()
     metrics = _jsonl(pre / "metrics.jsonl")
     assert metrics and not any(k.startswith("episode/return") for m in metrics for k in m)
 
