@@ -453,7 +453,7 @@ def run_official(off, agent, data: Dict[str, Tensor], method: str) -> Dict[str, 
         off.common.lambda_return = saved_lr
         del agent.wm.loss, agent.wm.imagine
     _, _, outs, mets = rec["wm"]
-    out = dict(kl_loss=mets["kl_loss"], image_nll=mets["observation_loss"],
+    out = dict(kl_loss=mets["kl_loss"], kl=outs["kl"], image_nll=mets["observation_loss"],
                post_logits=outs["post"]["logit"], prior_logits=outs["prior"]["logit"],
                feat=rec["seq"]["feat"], reward=rec["reward"], returns=rec["returns"],
                actor_loss=rec["actor_loss"], critic_loss=rec["critic_loss"],
@@ -507,7 +507,8 @@ def run_ours(agent: Agent, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
     actor = agent.behavior.actor
     grads = torch.autograd.grad(losses["actor"], list(actor.parameters()), retain_graph=True)
     m = rec["wm_metrics"]
-    out = dict(kl_loss=m["kl_loss"], image_nll=m["image_nll"], post_logits=rec["post"]["post_logits"],
+    out = dict(kl_loss=m["kl_loss"], kl=rec["post"]["kl"].detach(), image_nll=m["image_nll"],
+               post_logits=rec["post"]["post_logits"],
                prior_logits=rec["post"]["prior_logits"], feat=rec["feat"], reward=rec["reward"],
                returns=rec["returns"], actor_loss=losses["actor"].detach(),
                critic_loss=losses["critic"].detach(),
@@ -617,7 +618,8 @@ def compare_method(off, method: str, s: Sizes, seed: int = 0) -> List[Row]:
     def add(q, a, b, deviates=""):
         rows.append(Row(method, q, rel_err(a, b), deviates))
 
-    add("wm/kl_loss", r_ours["kl_loss"], r_off["kl_loss"])
+    add("wm/kl_loss", r_ours["kl_loss"], r_off["kl_loss"])          # may sit at the free-nats floor
+    add("wm/kl[per step, before free nats]", r_ours["kl"], r_off["kl"])
     add("wm/image_nll", r_ours["image_nll"], r_off["image_nll"])
     with torch.no_grad():   # the official decoder as released, on the same posterior features
         dec[len(dec) - 1] = final_elu
