@@ -105,7 +105,7 @@ def describe(stages: Sequence[Stage], opts: SweepOptions) -> str:
 # ----------------------------------------------------------------------------------------------
 # One run, inside a Ray worker
 # ----------------------------------------------------------------------------------------------
-def execute(stage: Stage, sweep_id: str, upstream: Optional[str] = None) -> dict:
+def execute(stage: Stage, sweep_id: str, upstream: Optional[dict] = None) -> dict:
     """Run one stage to its end (resuming its checkpoint if any) and note the attempt in its folder.
     `upstream` is the pre-training's result: Ray passes it only once that task has finished."""
     run_dir = Path(stage.run_dir)
@@ -148,7 +148,10 @@ def run_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int
     if opts.dry_run:
         print(describe(stages, opts))
         return 0
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("sweep needs Ray: pip install ray==2.60.0 (setup.cfg pins it)") from None
 
     root = Path(opts.root).resolve()
     root.mkdir(parents=True, exist_ok=True)
