@@ -233,7 +233,9 @@ class Config:
 SHAPE_KEYS = (
     "preset", "model.obs", "model.rssm", "model.encoder", "model.decoder", "model.head_layers",
     "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
-    "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant", "env.suite", "env.image_size", "env.obs_state", "phase",
+    "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant",
+    "method.baseline_units", "method.rnd_rep_dim", "method.p2e_models", "method.choreo_code_dim",
+    "env.suite", "env.image_size", "env.obs_state", "phase",
 )
 
 
