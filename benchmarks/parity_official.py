@@ -233,7 +233,8 @@ def name_map(method: str, s: Sizes) -> List[Tuple[str, str, str]]:
 UNMAPPED = {
     "wm.rssm._cell._layer.bias": "the official GRU Linear has a bias (dreamer_utils.py GRUCell: "
                                  "bias=norm is not None); ours has none (nets/rssm.py LayerNormGRUCell). "
-                                 "Set to 0 on the official side so the two compute the same function.",
+                                 "Set to 0 on the official side so the two compute the same function "
+                                 "(copied instead once ours has a gru.linear.bias).",
     "wm.heads.reward.": "pre-training only: the official world model also fits a reward head on detached "
                         "features (never used by the reward-free agent); ours has no reward head in "
                         "pre-training by construction.",
@@ -274,11 +275,12 @@ def map_official(values: Dict[str, Tensor], method: str, s: Sizes, ours_names) -
 def copy_official_into_ours(off_agent, ours: Agent, method: str, s: Sizes) -> List[str]:
     """Copy every official weight into ours; -> the official names left unmapped (with UNMAPPED reasons).
     Raises if one of our trainable parameters got no value, or a shape differs."""
+    ours_params = dict(ours.nets.named_parameters())
     with torch.no_grad():
-        off_agent.wm.rssm._cell._layer.bias.zero_()          # see UNMAPPED
+        if "wm.rssm.gru.linear.bias" not in ours_params:    # see UNMAPPED (mapped if ours gains the bias)
+            off_agent.wm.rssm._cell._layer.bias.zero_()
         off_agent._task_behavior._target_critic.load_state_dict(off_agent._task_behavior.critic.state_dict())
     off_params = dict(off_agent.named_parameters())
-    ours_params = dict(ours.nets.named_parameters())
     mapped = map_official(off_params, method, s, set(ours_params))
     missing = sorted(set(ours_params) - set(mapped))
     if missing:
