@@ -89,8 +89,8 @@ LEG_RGBA = [0.95, 0.50, 0.10, 1.0]
 PARK_Z = -20.0                                    # unused obstacle boxes wait here
 STATE_DIM = 45
 
-PIP_HINT = ("the A1 model comes with the pybullet wheel: pip install 'pybullet==3.2.7' "
-            "(or pip install -e '.[a1]')")
+PIP_HINT = ("the A1 model comes with the pybullet wheel (in setup.cfg's install_requires): "
+            "pip install 'pybullet==3.2.7'")
 
 
 class A1AssetError(RuntimeError):
