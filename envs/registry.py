@@ -247,20 +247,6 @@ def _a1_suite(name, unseen=()):
                      embodiments=embs, action_dim=12, pretrain_task="run")
 
 
-def _a1_suite(name, unseen=()):
-    """A1-disabled (envs/a1.py): embodiment i has joint i failed (zero torque). Joint labels are
-    FR/FL/RR/RL x hip/thigh/calf; ``unseen`` labels move to the unseen split (ids after the train ones)."""
-    labels = [f"{leg}_{part}" for leg in ("FR", "FL", "RR", "RL") for part in ("hip", "thigh", "calf")]
-    order = [j for j, lab in enumerate(labels) if lab not in unseen] + [labels.index(u) for u in unseen]
-    embs = tuple(EmbodimentSpec(id=i, name=f"failed_{labels[j]}",
-                                params=MappingProxyType({"failed_joint": j, "torque_scale": 0.0}),
-                                train=i < len(labels) - len(unseen), action_dim=12)
-                 for i, j in enumerate(order))
-    return SuiteSpec(name=name, kind="a1", domain="a1", param="failed_joint",
-                     tasks=("run", "climb", "leap", "crawl", "tilt"), camera=None,
-                     embodiments=embs, action_dim=12, pretrain_task="run")
-
-
 _WALKER_TASKS = ("stand", "walk", "run", "flip")
 _CHEETAH_TASKS = ("run", "run_backward", "flip", "flip_backward")
 _HUMANOID_TASKS = ("stand", "walk", "run")
@@ -301,10 +287,6 @@ SUITES: Mapping[str, SuiteSpec] = MappingProxyType({s.name: s for s in [
     # effectors), 2 x 6 = 12 unified action dims.
     _robot_suite("robosuite_peg_in_hole", "peg_in_hole", "peg_in_hole", 12, _ROBOTS_TRAIN,
                  _ROBOTS_UNSEEN),
-    # A1-disabled (envs/a1.py): 12 embodiments, one failed joint each, all in training (the paper's);
-    # the held-out variant trains on 9 and keeps one hip, one thigh and one calf unseen
-    _a1_suite("a1_disabled"),
-    _a1_suite("a1_disabled_heldout", unseen=("FL_hip", "RR_thigh", "RL_calf")),
     # A1-disabled (envs/a1.py): 12 embodiments, one failed joint each, all in training (the paper's);
     # the held-out variant trains on 9 and keeps one hip, one thigh and one calf unseen
     _a1_suite("a1_disabled"),
