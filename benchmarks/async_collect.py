@@ -10,7 +10,7 @@ on shared cores) slows both sides alike.
 
 Measured on the learning part of each run only (after the seed frames, so that the startup, the worker
 spawn and the random-action phase do not count): frames/s = frames / wall-clock, from the trainer's
-per-interval `fps` records in metrics.jsonl; updates/s follows from the configured ratio; `env wait`
+per-interval `fps` records in metrics.jsonl; updates/s from its `updates` counter; `env wait`
 is the mean time per vector step that the learner spent waiting for the envs after its updates
 (synchronous: the whole env step; asynchronous: what the updates did not hide). Each side's figure is
 its best round (the least disturbed); the median is printed too. The last lines are machine-readable:
@@ -45,6 +45,7 @@ def run_once(args, asynchronous: bool, root: Path, tag: str) -> dict:
                  f"env.episode_frames={args.episode_frames}", "train.snapshot_frames=[]",
                  "train.checkpoint_minutes=1000", "logger.progress=false", "logger.tensorboard=false",
                  f"seed={args.seed}", f"run_dir={run}", *args.override]
+    load = os.getloadavg()[0]  # other jobs on the machine: printed with each round
     t0 = time.perf_counter()
     if main(["pretrain", *overrides]) != 0:
         raise SystemExit(f"the {tag} run failed; see {run / 'run.log'}")
@@ -54,16 +55,21 @@ def run_once(args, asynchronous: bool, root: Path, tag: str) -> dict:
     # intervals that lie wholly in the learning part (the first one after the seed frames starts at it)
     learn, prev = [], None
     for r in rows:
-        if prev is not None and prev >= args.seed_frames:
-            learn.append((r["step"] - prev, r["fps"], r.get("time/env_wait_ms", float("nan"))))
-        prev = r["step"]
+        if prev is not None and prev["step"] >= args.seed_frames:
+            learn.append((r["step"] - prev["step"], r["updates"] - prev["updates"], r["fps"],
+                          r.get("time/env_wait_ms", float("nan"))))
+        prev = r
     if not learn:
         raise SystemExit("no log interval lies after the seed frames: raise --frames or lower --log-every")
-    frames = sum(f for f, _, _ in learn)
-    seconds = sum(f / fps for f, fps, _ in learn)
-    wait = sum(f * w for f, _, w in learn) / frames
-    return dict(frames=frames, seconds=seconds, fps=frames / seconds, ups=frames / seconds / args.train_every,
-                wait_ms=wait, wall=wall)
+    frames = sum(f for f, _, _, _ in learn)
+    updates = sum(u for _, u, _, _ in learn)
+    if updates == 0:
+        raise SystemExit("no update ran in the measured frames: episodes must end (env.episode_frames x "
+                         "workers) before the seed frames do; lower --episode-frames")
+    seconds = sum(f / fps for f, _, fps, _ in learn)
+    wait = sum(f * w for f, _, _, w in learn) / frames
+    return dict(frames=frames, updates=updates, seconds=seconds, fps=frames / seconds, ups=updates / seconds,
+                wait_ms=wait, wall=wall, load=load)
 
 
 def main(argv=None) -> int:
@@ -73,11 +79,12 @@ def main(argv=None) -> int:
     p.add_argument("--suite", default="walker_mass")
     p.add_argument("--embodiments", default="train", help="one worker each (walker_mass train: 5)")
     p.add_argument("--obs", default="pixels", choices=["pixels", "state"])
-    p.add_argument("--frames", type=int, default=3000, help="measured frames after the seed frames")
+    p.add_argument("--frames", type=int, default=2000, help="measured frames after the seed frames")
     p.add_argument("--seed-frames", type=int, default=1000)
     p.add_argument("--train-every", type=int, default=10, help="frames per update (the paper's 10)")
     p.add_argument("--log-every", type=int, default=500)
-    p.add_argument("--episode-frames", type=int, default=1000)
+    p.add_argument("--episode-frames", type=int, default=200,
+                   help="short episodes, so that replay holds whole ones when the seed frames end")
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--override", nargs="*", default=[], help="more key=value config overrides for both sides")
@@ -92,8 +99,9 @@ def main(argv=None) -> int:
                 res = run_once(args, side == "async", Path(tmp), f"{side}-{r}")
                 results[side].append(res)
                 print(f"round {r} {side:5s}: {res['fps']:7.1f} frames/s  {res['ups']:5.2f} updates/s  "
-                      f"env wait {res['wait_ms']:6.1f} ms/step  ({res['frames']} frames in {res['seconds']:.1f} s; "
-                      f"run {res['wall']:.1f} s)", flush=True)
+                      f"env wait {res['wait_ms']:6.1f} ms/step  ({res['frames']} frames, {res['updates']} "
+                      f"updates in {res['seconds']:.1f} s; "
+                      f"run {res['wall']:.1f} s; load average {res['load']:.1f})", flush=True)
 
     import torch
 
