@@ -197,7 +197,7 @@ def name_map(method: str, s: Sizes) -> List[Tuple[str, str, str]]:
     rows = [(f"wm.encoder.net.{2 * i}", f"wm.encoder._conv_model.{3 * i}", "same") for i in range(4)]
     rows += [
         ("wm.rssm.img_in", "wm.rssm._img_in.0", "same"),
-        ("wm.rssm.gru.linear", "wm.rssm._cell._layer", "same"),       # official bias: see UNMAPPED
+        ("wm.rssm.gru.linear", "wm.rssm._cell._layer", "same"),
         ("wm.rssm.gru.norm", "wm.rssm._cell._norm", "same"),
         ("wm.rssm.prior_net.0", "wm.rssm._ensemble_img_out.0.0", "same"),
         ("wm.rssm.prior_net.2", "wm.rssm._ensemble_img_dist.0", "same"),
@@ -231,10 +231,6 @@ def name_map(method: str, s: Sizes) -> List[Tuple[str, str, str]]:
 
 
 UNMAPPED = {
-    "wm.rssm._cell._layer.bias": "the official GRU Linear has a bias (dreamer_utils.py GRUCell: "
-                                 "bias=norm is not None); ours has none (nets/rssm.py LayerNormGRUCell). "
-                                 "Set to 0 on the official side so the two compute the same function "
-                                 "(copied instead once ours has a gru.linear.bias).",
     "wm.heads.reward.": "pre-training only: the official world model also fits a reward head on detached "
                         "features (never used by the reward-free agent); ours has no reward head in "
                         "pre-training by construction.",
@@ -277,8 +273,6 @@ def copy_official_into_ours(off_agent, ours: Agent, method: str, s: Sizes) -> Li
     Raises if one of our trainable parameters got no value, or a shape differs."""
     ours_params = dict(ours.nets.named_parameters())
     with torch.no_grad():
-        if "wm.rssm.gru.linear.bias" not in ours_params:    # see UNMAPPED (mapped if ours gains the bias)
-            off_agent.wm.rssm._cell._layer.bias.zero_()
         off_agent._task_behavior._target_critic.load_state_dict(off_agent._task_behavior.critic.state_dict())
     off_params = dict(off_agent.named_parameters())
     mapped = map_official(off_params, method, s, set(ours_params))
@@ -642,11 +636,12 @@ def compare_method(off, method: str, s: Sizes, seed: int = 0) -> List[Row]:
         add(name, a, b)
     add("reward/normalised", r_ours["reward"], r_off["reward"])
     add("behavior/lambda_returns", r_ours["returns"], r_off["returns"])
-    add("behavior/critic_loss", r_ours["critic_loss"], r_off["critic_loss_clean"])
-    add("behavior/critic_loss[official as released]", r_ours["critic_loss"], r_off["critic_loss"],
-        "the official actor loss adds the entropy bonus in place to a view of the returns (dreamer.py "
-        "ActorCritic.actor_loss: `objective = target[1:]; objective += ent_scale * ent`), so its critic "
-        "then regresses on R_t + eta*H_t; ours on R_t (a side effect in the official code, not DreamerV2)")
+    # ours reproduces the official in-place side effect by default (model.critic_target_entropy=true: the
+    # critic regresses on R_t + eta*H_t for t >= 1); with it off, ours matches the clean twin
+    if ours.cfg.model.critic_target_entropy:
+        add("behavior/critic_loss", r_ours["critic_loss"], r_off["critic_loss"])
+    else:
+        add("behavior/critic_loss", r_ours["critic_loss"], r_off["critic_loss_clean"])
     add("behavior/actor_loss", r_ours["actor_loss"], r_off["actor_loss"])
     off_grad = map_official(r_off["actor_grad"], method, s, set(r_ours["actor_grad"]))
     add("behavior/actor_grad", r_ours["actor_grad"], off_grad)

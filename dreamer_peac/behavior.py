@@ -144,10 +144,14 @@ class ActorCritic(SlowCritic, nn.Module):
             objective = traj["logp"][:-1] * advantage
         else:
             objective = target[1:]
-        actor_loss = -(weight[:-2] * (objective + self.actor_entropy * ent)).mean()
+        bonus = self.actor_entropy * ent                                    # (H-1, N)
+        actor_loss = -(weight[:-2] * (objective + bonus)).mean()
 
+        value_target = target.detach()
+        if m.critic_target_entropy and not reinforce:   # the official in-place side effect (config.py)
+            value_target = torch.cat([value_target[:1], value_target[1:] + bonus.detach()], 0)
         value_pred = self.critic(inp[:-1].detach()).float()                 # (H, N)
-        critic_loss = (weight[:-1] * unit_normal_nll(value_pred, target.detach(), 0)).mean()
+        critic_loss = (weight[:-1] * unit_normal_nll(value_pred, value_target, 0)).mean()
         metrics = {**metrics, "actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(),
                    "actor_entropy": ent.detach().mean(), "imag_reward": reward.detach().mean(),
                    "imag_return": target.detach().mean(), "imag_value": value_pred.detach().mean()}

@@ -100,6 +100,11 @@ class ModelConfig:
     actor_init_std: float = 2.0      # std = init_std * sigmoid(x / 2) + min_std
     actor_dist: str = "clamped_normal"  # official: Normal with clamped straight-through samples, plain
                                      # Normal log-prob/entropy (mastering-urlb utils.py:128); or "trunc_normal"
+    critic_target_entropy: bool = True  # official side effect: its actor loss adds the entropy bonus in
+                                     # place to a view of the lambda-returns (`objective = target[1:];
+                                     # objective += ent_scale * ent`, CEURL dreamer.py:466), so the critic
+                                     # regresses on R_t + actor_ent * H_t for t >= 1 (dynamics backprop only).
+                                     # false: on R_t, as DreamerV2
     return_norm: bool = False        # normalise returns by a running mean |r|
     return_norm_momentum: float = 0.95
 

@@ -265,3 +265,41 @@ def test_variant_and_new_keys_are_validated():
                 "method.diayn_finetune=none"):
         with pytest.raises(ConfigError, match=bad.split("=")[0]):
             cfg("peac_lbs", "pretrain", bad)
+
+
+# ---- found by the parity harness ------------------------------------------------------------------------
+def test_gru_linear_has_a_bias():
+    """Official GRUCell (dreamer_utils.py:541): Linear(..., bias=norm is not None) before the LayerNorm."""
+    ag = agent("dreamer", "train")
+    assert ag.wm.rssm.gru.linear.bias is not None
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_critic_target_carries_the_entropy_bonus_as_the_official_side_effect(on, monkeypatch):
+    """Official dreamer.py:466: `objective = target[1:]; objective += ent_scale * ent` edits the returns in
+    place, so the critic regresses on R_t + eta * H_t for t >= 1 (model.critic_target_entropy=true)."""
+    import dreamer_peac.behavior as beh
+    ag = agent("diayn", "pretrain", f"model.critic_target_entropy={str(on).lower()}")
+    seen = {}
+    real = beh.unit_normal_nll
+
+    def spy(mean, target, dims):
+        seen["target"] = target
+        return real(mean, target, dims)
+    monkeypatch.setattr(beh, "unit_normal_nll", spy)
+    real_lr = beh.lambda_return
+    monkeypatch.setattr(beh, "lambda_return", lambda *a: seen.setdefault("ret", real_lr(*a)))
+    start = {k: torch.randn(4, *s) for k, s in (("deter", (ag.wm.rssm.deter_dim,)),)}
+    start["stoch"] = torch.nn.functional.one_hot(torch.randint(ag.wm.rssm.classes, (4, ag.wm.rssm.stoch)),
+                                                 ag.wm.rssm.classes).float()
+    start["feat"] = ag.wm.rssm.feat(start["stoch"], start["deter"])
+    start["embodiment_id"] = torch.zeros(4, dtype=torch.long)
+    losses, metrics = ag.behavior.losses(ag.wm, ag.method, start)
+    diff = seen["target"] - seen["ret"].detach()
+    assert torch.equal(diff[0], torch.zeros_like(diff[0]))
+    eta = ag.behavior.actor_entropy
+    assert eta == pytest.approx(0.1)
+    if on:
+        assert (diff[1:].abs() > 0).all() and torch.allclose(diff[1:].mean(), eta * metrics["actor_entropy"], rtol=0.2)
+    else:
+        assert torch.equal(diff, torch.zeros_like(diff))

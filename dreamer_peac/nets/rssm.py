@@ -21,13 +21,14 @@ Tensor = torch.Tensor
 
 
 class LayerNormGRUCell(nn.Module):
-    """DreamerV2 GRU: gates = LayerNorm(Linear(cat(x, h))) (no Linear bias), update bias -1.
+    """DreamerV2 GRU: gates = LayerNorm(Linear(cat(x, h))) (the Linear has a bias, as the official
+    GRUCell: bias=norm is not None, CEURL dreamer_utils.py:541), update bias -1.
         r, c, u = split(gates);  c = tanh(sigmoid(r) * c);  u = sigmoid(u - 1);  h' = u * c + (1 - u) * h
     The gate arithmetic runs in fp32 (also under autocast) so the recurrent state keeps full precision."""
 
     def __init__(self, inp: int, size: int, update_bias: float = -1.0):
         super().__init__()
-        self.linear = nn.Linear(inp + size, 3 * size, bias=False)
+        self.linear = nn.Linear(inp + size, 3 * size)
         self.norm = nn.LayerNorm(3 * size)
         self.update_bias = update_bias
 
