@@ -110,7 +110,8 @@ class EnvSlots:
         return stack([self.reset(i) for i in range(self.size)])
 
     def step(self, actions: np.ndarray):
-        """-> obs (B, ...), reward (B,), done (B,) for a batch of actions (B, A)."""
+        """-> obs (B, ...), reward (B,), done (B,), terminal (B,) for a batch of actions (B, A).
+        done = terminated or truncated; terminal = terminated only (a fall, not a time limit)."""
         self.step_async(actions)
         return self.step_wait()
 
@@ -124,18 +125,19 @@ class EnvSlots:
             self.vector.step_async(self._actions)
 
     def step_wait(self):
-        """-> obs (B, ...), reward (B,), done (B,) of the actions given to `step_async`."""
+        """-> obs (B, ...), reward (B,), done (B,), terminal (B,) of the actions given to `step_async`."""
         actions, self._actions = self._actions, None
         if actions is None:
             raise RuntimeError("step_wait() without a step_async()")
         if self.parallel:
             obs, reward, term, trunc, _ = self.vector.step_wait() if self.overlap else self.vector.step(actions)
-            return obs, np.asarray(reward, np.float32), np.logical_or(term, trunc)
+            term = np.asarray(term, bool)
+            return obs, np.asarray(reward, np.float32), np.logical_or(term, trunc), term
         outs = [self._env(i).step(actions[i]) for i in range(self.size)]
         obs = stack([o[0] for o in outs])
         reward = np.array([o[1] for o in outs], np.float32)
         done = np.array([o[2] or o[3] for o in outs])
-        return obs, reward, done
+        return obs, reward, done, np.array([bool(o[2]) for o in outs])
 
     def close(self) -> None:
         if self.vector is not None:
@@ -215,6 +217,7 @@ class Collector:
             rec["action"] = self.prev_action[i].copy()
             rec["reward"] = np.float32(self.prev_reward[i])
             rec["is_first"] = bool(self.is_first[i])
+            rec["is_terminal"] = False
             records.append((i, rec))
         self.slots.step_async(action)
         self._out = out_np
@@ -226,7 +229,7 @@ class Collector:
             raise RuntimeError("observe() without act()")
         out_np, self._out = self._out, None
         action = out_np["action"].astype(np.float32)
-        obs, reward, done = self.slots.step_wait()
+        obs, reward, done, terminal = self.slots.step_wait()
         records = []
         self.ep_return += reward
         self.ep_length += 1
@@ -243,6 +246,7 @@ class Collector:
                 last["action"] = action[i].copy()
                 last["reward"] = np.float32(reward[i])
                 last["is_first"] = False
+                last["is_terminal"] = bool(terminal[i])   # a terminal state (not a time limit)
                 records.append((int(i), last))  # the final obs of the episode
                 finished.append(dict(slot=int(i), embodiment_id=self.slots.current_embodiment(int(i)),
                                      ret=float(self.ep_return[i]), length=int(self.ep_length[i])))

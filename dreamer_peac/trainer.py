@@ -93,6 +93,7 @@ def replay_spec(cfg: Config, obs_spec: Dict[str, tuple], act_dim: int, agent) ->
     spec = dict(obs_spec)
     spec["action"] = ((act_dim,), np.dtype(np.float32))
     spec["is_first"] = ((), np.dtype(bool))
+    spec["is_terminal"] = ((), np.dtype(bool))   # terminated (a fall), not truncated: the discount head's target
     spec["embodiment_id"] = ((), np.dtype(np.int64))
     if cfg.phase != "pretrain":  # pre-training data holds no reward at all
         spec["reward"] = ((), np.dtype(np.float32))

@@ -5,3 +5,7 @@ env:
   task: run
   episode_frames: 1000
   action_repeat: 1
+# Falls terminate episodes (terminated, stored as is_terminal): a discount head learns them (DreamerV2 pred_discount)
+model:
+  discount_head: true
+  grad_heads: [decoder, reward, discount]
