@@ -58,12 +58,15 @@ class EnvSlots:
     """B slots of embodiment envs behind one batched interface (obs dicts of (B, ...) arrays)."""
 
     def __init__(self, make_env: MakeEnv, slots: Sequence[Sequence[int]], seed: int, parallel: bool = False,
-                 overlap: bool = False):
+                 overlap: bool = False, action_dims: Optional[Dict[int, int]] = None):
         if overlap and not parallel:
             raise ValueError("overlapped steps (train.async_collect=true) need worker processes: set "
                              "env.parallel=true")
         self.slots = [list(s) for s in slots]
         self.seed = seed
+        # embodiment id -> its native action size in a mixed-robot suite (the rest of the unified action
+        # is unused by that robot); None: every dim is used
+        self.action_dims = dict(action_dims) if action_dims else None
         self.parallel = parallel
         self.overlap = overlap
         self._actions: Optional[np.ndarray] = None  # sent by step_async, not yet collected
@@ -210,6 +213,10 @@ class Collector:
         out_np = {k: v.detach().float().cpu().numpy() if v.is_floating_point() else v.detach().cpu().numpy()
                   for k, v in out.items()}
         action = out_np["action"].astype(np.float32)
+        if self.slots.action_dims:   # zeros in a robot's unused dims, as the official replay stores them
+            for i in range(self.slots.size):
+                action[i, self.slots.action_dims[self.slots.current_embodiment(i)]:] = 0
+            out_np["action"] = action
         records = []
         for i in range(self.slots.size):
             rec = {k: v[i] for k, v in self.obs.items()}

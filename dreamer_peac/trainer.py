@@ -216,8 +216,10 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
         from .driver import Collector, EnvSlots
 
+        native = {e.id: e.action_dim for e in suite.embodiments}
         slots = EnvSlots(make_env, slots_ids, seed=cfg.seed, parallel=cfg.env.parallel,
-                         overlap=cfg.train.async_collect)
+                         overlap=cfg.train.async_collect,
+                         action_dims=native if any(n != act_dim for n in native.values()) else None)
         slots.episodes = list(counters.episodes)
         collector = Collector(slots, act_dim, device)
         collector.begin()

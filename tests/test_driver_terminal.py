@@ -42,3 +42,20 @@ def test_final_record_marks_termination_not_truncation():
     assert [bool(r["is_terminal"]) for r in by_slot[0]] == [False, False, False, True]
     assert not any(bool(r["is_terminal"]) for r in by_slot[1])
     slots.close()
+
+
+def test_unused_action_dims_are_stored_as_zeros():
+    """Mixed-robot suites: a robot with n native dims gets zeros in the rest of the stored action, as the
+    official replay (CEURL dreamer_pretrain.py:250-251)."""
+    slots = EnvSlots(Toy, [[0], [1]], seed=0, action_dims={0: 1, 1: 0})
+    col = Collector(slots, 1, torch.device("cpu"))
+    col.begin()
+    ones = lambda obs, state: ({"action": torch.ones(obs["state"].shape[0], 1)}, state)
+    records = []
+    for _ in range(3):
+        recs, _ = col.step(ones)
+        records += recs
+    for slot, rec in records:
+        if not rec["is_first"]:
+            assert rec["action"][0] == (1.0 if slot == 0 else 0.0)
+    slots.close()
