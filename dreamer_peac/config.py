@@ -13,9 +13,11 @@ raises `ConfigError` naming the key.
 from __future__ import annotations
 
 import dataclasses
+import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, List, Optional, Sequence
+from typing import Any, List, Optional, Sequence, Tuple
 
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -363,6 +365,7 @@ def load_saved_config(path: Path) -> Config:
     if not path.exists():
         raise ConfigError(f"no config at {path}")
     data = _wrap(lambda: OmegaConf.load(path), f"config file {path}")
+    # strict: a run folder's config.yaml is a file users edit, so an unknown key there is a typo to report
     cfg = _wrap(lambda: OmegaConf.merge(OmegaConf.structured(Config), data), f"config file {path}")
     return OmegaConf.to_object(cfg)
 
@@ -387,7 +390,36 @@ def is_shape_key(key: str) -> bool:
     return any(key == k or key.startswith(k + ".") for k in SHAPE_KEYS)
 
 
-def config_from_dict(data: dict) -> Config:
-    """A Config from a plain dict (as stored in checkpoints and snapshots), validated."""
-    cfg = _wrap(lambda: OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(data)), "stored config")
+def drop_removed_keys(data: Any, schema: Any = Config, prefix: str = "") -> Tuple[Any, List[str]]:
+    """A stored config (dict) without the keys this version's schema no longer has, and their dotted names.
+    Configs stored inside checkpoints and snapshots may come from an older version; user input (and a
+    run folder's editable config.yaml) never goes through here, so an unknown key typed by a user stays
+    an error."""
+    if not (isinstance(data, dict) and dataclasses.is_dataclass(schema)):
+        return data, []
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    out, removed = {}, []
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in fields:
+            removed.append(name)
+            continue
+        sub = fields[key].type
+        sub = getattr(sys.modules[__name__], sub, None) if isinstance(sub, str) else sub
+        out[key], more = drop_removed_keys(value, sub, name + ".") if dataclasses.is_dataclass(sub) else (value, [])
+        removed += more
+    return out, removed
+
+
+def _stored(data: Any, what: str) -> Config:
+    data, removed = drop_removed_keys(data)
+    if removed:
+        warnings.warn(f"{what}: ignoring keys this version no longer has: {', '.join(removed)}", stacklevel=3)
+    cfg = _wrap(lambda: OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(data)), what)
     return OmegaConf.to_object(cfg)
+
+
+def config_from_dict(data: dict) -> Config:
+    """A Config from a plain dict (as stored in checkpoints and snapshots), validated; keys an older
+    version had and this one no longer has are dropped with a warning."""
+    return _stored(data, "stored config")

@@ -105,3 +105,19 @@ def test_a_plain_install_ships_the_presets(tmp_path):
     assert res.returncode == 0, res.stderr
     small = load_config(["preset=small", "method=peac_diayn"])
     assert res.stdout.split() == [str(small.model.rssm.stoch), str(small.method.actor_ent)]
+
+
+def test_a_stored_config_with_a_removed_key_still_loads_with_a_warning():
+    """Snapshots from an older version may hold keys this version dropped (e.g. method.lstsq_rows)."""
+    import warnings
+    from dreamer_peac.config import config_from_dict, to_dict, load_config
+    data = to_dict(load_config(["preset=small"]))
+    data["method"]["lstsq_rows"] = 4096
+    data["gone_section"] = {"x": 1}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cfg = config_from_dict(data)
+    assert cfg.model.rssm.deter == 64
+    assert any("method.lstsq_rows" in str(w.message) and "gone_section" in str(w.message) for w in caught)
+    with pytest.raises(ConfigError):      # user input: an unknown key stays an error
+        load_config(["method.lstsq_rows=4096"])
