@@ -87,9 +87,9 @@ class Agent:
     def _adam(self, params, lr) -> torch.optim.Optimizer:
         m = self.cfg.model
         # no Adam L2 term: weight decay is decoupled and applied in `_step` (model.weight_decay)
-        # fused: one kernel for all parameters; on a CPU at paper size it is ~7-30x faster than foreach
-        # (benchmarks/update_throughput.py --profile showed the optimiser step as a large share)
-        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, fused=True)
+        # foreach, not fused: an interleaved A/B of the full paper-size update on this CPU (16x50, fp32)
+        # gave foreach 5.8 / 9.5 / 11.8 s against fused 12.0 / 10.2 / 14.4 s (a machine under load)
+        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, foreach=True)
 
     @property
     def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
