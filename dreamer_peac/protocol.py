@@ -1,6 +1,7 @@
 """The paper's protocol as one command: pretrain once per seed, then fine-tune every task from it.
 
     <root>/<method>-<suite>/s<seed>/pretrain          reward-free pre-training run
+                                                      (<method>-<suite>-symmetric under protocol.variant=symmetric)
     <root>/<method>-<suite>/s<seed>/finetune-<task>   fine-tuning runs (eval.jsonl / eval.csv)
 
 Every stage is an ordinary resumable run, so running the same protocol command again after a crash
@@ -35,8 +36,10 @@ class Stage:
                                                              else f"finetune-{self.task}")
 
 
-def grid_dir(root: Path, method: str, suite: str) -> Path:
-    return Path(root) / f"{method}-{suite}"
+def grid_dir(root: Path, method: str, suite: str, variant: str = "official") -> Path:
+    """<root>/<method>-<suite>, with a -<variant> suffix for a variant other than the default official one,
+    so the two protocol variants never share (and never skip as finished) each other's runs."""
+    return Path(root) / (f"{method}-{suite}" if variant == "official" else f"{method}-{suite}-{variant}")
 
 
 def latest_snapshot(run_dir: Path) -> Path:
@@ -72,7 +75,7 @@ def plan_protocol(overrides: Sequence[str], seeds: Sequence[int], tasks: Optiona
     # the fine-tuning words must make a valid config too (the snapshot's config is the base later)
     load_config(PHASE_DEFAULTS["finetune"] + overrides + ["snapshot=x", f"env.task={tasks[0]}",
                                                           *finetune_overrides])
-    grid = grid_dir(Path(root), probe.method.name, probe.env.suite)
+    grid = grid_dir(Path(root), probe.method.name, probe.env.suite, probe.protocol.variant)
     stages = []
     for seed in seeds:
         pre_dir = grid / f"s{seed}" / "pretrain"

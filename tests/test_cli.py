@@ -77,3 +77,12 @@ def _imports(path: Path):
 @pytest.mark.parametrize("module", ["protocol.py", "phases.py", "rundir.py", "sweep.py"])
 def test_only_the_cli_imports_the_cli(module):
     assert "cli" not in set(_imports(PKG / module)), f"{module} imports cli.py (move shared code to phases.py)"
+
+
+def test_protocol_variants_get_their_own_grid_folders(tmp_path):
+    from dreamer_peac.protocol import plan_protocol
+    base = ["method=peac_lbs", "env.suite=walker_mass"]
+    off = plan_protocol(base, [0], tasks=["stand"], root=str(tmp_path))
+    sym = plan_protocol(base + ["protocol.variant=symmetric"], [0], tasks=["stand"], root=str(tmp_path))
+    assert off[0].run_dir.parent.parent.name == "peac_lbs-walker_mass"
+    assert sym[0].run_dir.parent.parent.name == "peac_lbs-walker_mass-symmetric"
