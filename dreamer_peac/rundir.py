@@ -10,6 +10,7 @@ model's shape (config.SHAPE_KEYS) are refused; other changes are applied with a 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import Callable, List, Optional, Sequence, Tuple
@@ -124,7 +125,11 @@ def truncate_jsonl(path: Path, key: str, limit: float) -> int:
             dropped += 1
         else:
             kept.append(line)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text("".join(k + "\n" for k in kept))
-    tmp.replace(path)
+    # In place (same inode), not write-and-rename: a logger that already holds the file open for
+    # appending (O_APPEND) must keep writing into the file the run folder shows.
+    with open(path, "r+") as f:
+        f.write("".join(k + "\n" for k in kept))
+        f.truncate()
+        f.flush()
+        os.fsync(f.fileno())
     return dropped

@@ -326,7 +326,8 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
             run_eval()
         out = metrics.result()
         out["replay_steps"] = torch.tensor(float(len(replay)))
-        logger.log(counters.frames, out)
+        if counters.frames != last_log_frames:   # one record per step (the last periodic log may be at it)
+            logger.log(counters.frames, out)
         if cfg.phase == "pretrain" and counters.frames not in counters.snapshots_done:
             save_snapshot(counters.frames)
         save_checkpoint()

@@ -109,3 +109,21 @@ def test_summary_line_and_progress(capsys):
 def test_to_python():
     assert to_python(torch.tensor(2)) == 2 and isinstance(to_python(torch.tensor(2.5)), float)
     assert to_python({"a": [np.int64(1), torch.tensor([1.0, 2.0])]}) == {"a": [1, [1.0, 2.0]]}
+
+
+def test_metrics_logged_after_a_resume_truncation_reach_the_file(tmp_path):
+    """Resume cuts metrics.jsonl back to the checkpoint while the logger already holds it open: the
+    records logged afterwards must land in the run folder's file (they were lost when the cut replaced
+    the file by a new one)."""
+    import json
+    from dreamer_peac.config import LoggerConfig
+    from dreamer_peac.logger import Logger
+    from dreamer_peac.rundir import truncate_jsonl
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("".join(json.dumps({"step": s, "x": 1.0}) + "\n" for s in (10, 20, 30)))
+    logger = Logger(tmp_path, LoggerConfig(tensorboard=False, wandb=False, progress=False), {})
+    assert truncate_jsonl(path, "step", 20) == 1
+    logger.log(25, {"x": 2.0})
+    logger.close()
+    steps = [json.loads(l)["step"] for l in path.read_text().splitlines()]
+    assert steps == [10, 20, 25]
