@@ -45,6 +45,13 @@ sys.path.insert(0, str(ROOT))
 COMMON = ["preset=cpu", "train.threads=1", "logger.progress=false", "logger.tensorboard=false",
           "suite=walker_mass", "train.replay_capacity=200000", "train.log_every=2000", "env.shadowsize=512"]
 
+# The update schedule of the stand studies: one update of batch 8x50 per 15 frames. At a fixed CPU budget
+# (an update's cost is ~linear in its batch here: 1021 ms at 16x50, 571 ms at 8x50, preset=cpu, bf16, one
+# thread, idle machine, 2026-12-16) this gives twice the updates of 16x50 every 30 frames, the schedule of
+# the first dreamer_walker_stand run, whose actor stalled at ~250 (a sitting pose) from 30k to 70k frames
+# with ~2300 updates. The paper's ratio (every 10 frames at 16x50) would need ~3 h of one core per 100k.
+STAND_SCHEDULE = ["train.batch_size=8", "train.train_every=15"]
+
 STAND_ID = 2          # walker_mass embodiment "mass_1.0" (envs/registry.py: ids 0-4 train 0.2..1.8)
 RANDOM_STAND = 135.0  # uniform random actions, 1000-frame episode of stand (issue 10)
 
@@ -207,7 +214,7 @@ def diagnosis(metrics: List[dict]) -> str:
 def dreamer_walker_stand(args) -> str:
     run = args.runs / "dreamer_walker_stand"
     words = [*COMMON, "task=stand", f"embodiments={STAND_ID}", f"env.eval_embodiments={STAND_ID}",
-             "train.frames=100000", "train.eval_every=10000", "train.eval_episodes=5", "train.train_every=30",
+             "train.frames=100000", "train.eval_every=10000", "train.eval_episodes=5", *STAND_SCHEDULE,
              "train.snapshot_frames=[]", f"seed={args.seed}", *args.set]
     wall = train_run("train", words, run) if not args.analyse else time_of(run)
     evals = read_jsonl(run / "eval.jsonl")
@@ -331,7 +338,10 @@ def eval_curve(run: Path) -> Dict[int, float]:
 
 def pretrain_helps(args) -> str:
     """Fine-tune the peac_disc_pixels pre-training (its final snapshot) on stand for 20k frames, against
-    plain DreamerV2 from scratch for 20k frames with the same seed, env and schedule."""
+    plain DreamerV2 from scratch for 20k frames with the same seed, env and schedule. Each --seed has its own
+    pair of run folders; the analysis reports every seed present and the means over seeds."""
+    import numpy as np
+
     pre = args.runs / "peac_disc_pixels"
     snaps = sorted((pre / "snapshots").glob("*.pt"), key=lambda p: int(p.stem)) if (pre / "DONE").exists() else []
     if not snaps:
@@ -339,41 +349,67 @@ def pretrain_helps(args) -> str:
                          f"`python benchmarks/learning.py peac_disc_pixels` first (no finished run in {pre})")
     snap = snaps[-1]
     sched = [*COMMON, "task=stand", "env.embodiments=train", f"env.eval_embodiments={STAND_ID}",
-             "train.frames=20000", "train.eval_every=5000", "train.eval_episodes=3", "train.train_every=30",
+             "train.frames=20000", "train.eval_every=5000", "train.eval_episodes=3", *STAND_SCHEDULE,
              "train.snapshot_frames=[]", f"seed={args.seed}", *args.set]
     ft_words = [*sched, f"snapshot={snap}"]
     sc_words = [*sched, "method=dreamer"]
-    wall_ft = train_run("finetune", ft_words, args.runs / "pretrain_helps_finetune") if not args.analyse \
-        else time_of(args.runs / "pretrain_helps_finetune")
-    wall_sc = train_run("train", sc_words, args.runs / "pretrain_helps_scratch") if not args.analyse \
-        else time_of(args.runs / "pretrain_helps_scratch")
-    ft = eval_curve(args.runs / "pretrain_helps_finetune")
-    sc = eval_curve(args.runs / "pretrain_helps_scratch")
-    frames = sorted(set(ft) | set(sc))
-    rows = [dict(frame=f, finetune_return=ft.get(f, ""), scratch_return=sc.get(f, "")) for f in frames]
+    ft_run, sc_run = (args.runs / f"pretrain_helps_finetune_s{args.seed}", args.runs / f"pretrain_helps_scratch_s{args.seed}")
+    if not args.analyse:
+        train_run("finetune", ft_words, ft_run)
+        train_run("train", sc_words, sc_run)
+    # Every seed with both runs finished (or, with --analyse, started) goes into the table and the means.
+    seeds = sorted(int(d.name.rsplit("_s", 1)[1]) for d in args.runs.glob("pretrain_helps_finetune_s*")
+                   if (args.runs / d.name.replace("finetune", "scratch")).exists())
+    ft = {s: eval_curve(args.runs / f"pretrain_helps_finetune_s{s}") for s in seeds}
+    sc = {s: eval_curve(args.runs / f"pretrain_helps_scratch_s{s}") for s in seeds}
+    walls = {s: (time_of(args.runs / f"pretrain_helps_finetune_s{s}"), time_of(args.runs / f"pretrain_helps_scratch_s{s}"))
+             for s in seeds}
+    partial = not all(finished(args.runs / f"pretrain_helps_{k}_s{s}") for s in seeds for k in ("finetune", "scratch"))
+    frames = sorted({f for s in seeds for f in (*ft[s], *sc[s])})
+
+    def mean_at(curves, f):
+        vals = [c[f] for c in curves.values() if f in c]
+        return (float(np.mean(vals)), len(vals)) if vals else (float("nan"), 0)
+
+    rows = []
+    for f in frames:
+        r = dict(frame=f)
+        for s in seeds:
+            r[f"finetune_s{s}"], r[f"scratch_s{s}"] = ft[s].get(f, ""), sc[s].get(f, "")
+        r["finetune_mean"], r["finetune_seeds"] = mean_at(ft, f)
+        r["scratch_mean"], r["scratch_seeds"] = mean_at(sc, f)
+        rows.append(r)
     write_csv(args.docs / "learning" / "pretrain_helps.csv", rows)
+    series = []
+    for s in seeds:
+        series.append((f"fine-tuned, seed {s}", list(ft[s]), list(ft[s].values())))
+        series.append((f"scratch, seed {s}", list(sc[s]), list(sc[s].values())))
     plot(args.docs / "learning" / "pretrain_helps.png", [
-        dict(ylabel="eval return (mass 1.0, stand)",
-             series=[(f"PEAC-LBS pre-trained {int(snap.stem) // 1000}k frames, fine-tuned", list(ft), list(ft.values())),
-                     ("DreamerV2 from scratch", list(sc), list(sc.values()))],
-             hlines=[(RANDOM_STAND, "random ~135")])],
-        "pretrain_helps: fine-tuning on walker_mass stand (5 training masses), 20k frames, seed "
-        f"{args.seed}")
-    f_last = ft[max(ft)] if ft else float("nan")
-    s_last = sc[max(sc)] if sc else float("nan")
-    f_at, s_at = (max(ft) if ft else 0), (max(sc) if sc else 0)
-    verdict = (f"fine-tuned {f_last:.0f} (at {f_at} frames) vs scratch {s_last:.0f} (at {s_at} frames), mass 1.0 "
-               f"stand, seed {args.seed}, pre-training {int(snap.stem)} frames: fine-tuned "
-               f"{'above' if f_last > s_last else 'not above'} scratch (one seed, 3 eval episodes: no significance)")
+        dict(ylabel="eval return (mass 1.0, stand)", series=series, hlines=[(RANDOM_STAND, "random ~135")])],
+        f"pretrain_helps: PEAC-LBS pre-trained {int(snap.stem) // 1000}k frames then fine-tuned, vs DreamerV2 "
+        f"from scratch; walker_mass stand, 20k frames, seeds {seeds}")
+    last = max(frames) if frames else 0
+    f_m, f_n = mean_at(ft, last)
+    s_m, s_n = mean_at(sc, last)
+    per_seed = ", ".join(f"seed {s}: {ft[s].get(last, float('nan')):.0f} vs {sc[s].get(last, float('nan')):.0f}" for s in seeds)
+    verdict = (f"at {last} frames fine-tuned {f_m:.0f} (mean of {f_n} seeds) vs scratch {s_m:.0f} ({s_n} seeds), mass 1.0 "
+               f"stand, pre-training {int(snap.stem)} frames: fine-tuned {'above' if f_m > s_m else 'not above'} scratch "
+               f"({per_seed}; 3 eval episodes per point, {len(seeds)} seed(s): no significance claimed)")
+    if partial:
+        verdict = "PARTIAL (a run in progress, not a result): " + verdict
+
     def fmt(v):
         return "" if v == "" else f"{v:.1f}"
 
-    table = "| frames | fine-tuned | scratch |\n|---|---|---|\n" + "\n".join(
-        f"| {r['frame']} | {fmt(r['finetune_return'])} | {fmt(r['scratch_return'])} |" for r in rows)
-    body = (table + f"\n\nSnapshot: {snap} (the peac_disc_pixels run). Fine-tuning wall-clock {wall_ft / 60:.1f} min, "
-            f"scratch {wall_sc / 60:.1f} min. Fine-tuning command words: `{' '.join(ft_words)}`; scratch: "
-            f"`{' '.join(sc_words)}`.\n")
-    append_results(args.docs, "pretrain_helps", verdict, args.command, sc_words, wall_ft + wall_sc, body)
+    cols = [k for s in seeds for k in (f"finetune_s{s}", f"scratch_s{s}")] + ["finetune_mean", "scratch_mean"]
+    table = ("| frames | " + " | ".join(cols) + " |\n" + "|---" * (len(cols) + 1) + "|\n" + "\n".join(
+        f"| {r['frame']} | " + " | ".join(fmt(r[k]) for k in cols) + " |" for r in rows))
+    body = (table + f"\n\nSnapshot: {snap} (the peac_disc_pixels run, seed 0; every fine-tuning seed starts from it). "
+            + "Wall-clock per seed (fine-tune, scratch): "
+            + ", ".join(f"seed {s}: {w[0] / 60:.1f} + {w[1] / 60:.1f} min" for s, w in walls.items())
+            + f". Fine-tuning command words (seed {args.seed}): `{' '.join(ft_words)}`; scratch: `{' '.join(sc_words)}`.\n")
+    wall = sum(a + b for a, b in walls.values())
+    append_results(args.docs, "pretrain_helps", verdict, args.command, sc_words, wall, body, partial)
     return verdict
 
 

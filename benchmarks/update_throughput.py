@@ -153,7 +153,7 @@ def profile(agent: Agent, batch, top: int) -> None:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="paper", choices=["paper", "small"])
+    p.add_argument("--preset", default="paper", choices=["paper", "small", "cpu"])
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--length", type=int, default=50)
     p.add_argument("--precision", default="fp32",
