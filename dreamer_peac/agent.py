@@ -23,7 +23,7 @@ from torch import nn
 from .behavior import ActorCritic
 from .methods import make_method
 from .nets import StreamNorm
-from .precision import autocast, make_scaler, resolve_precision, use_channels_last
+from .precision import autocast, make_scaler, resolve_precision, use_channels_last, use_channels_last_batches
 from .world_model import WorldModel
 
 Tensor = torch.Tensor
@@ -56,7 +56,7 @@ class Agent:
         if self.channels_last:
             wm.encoder.to(memory_format=torch.channels_last)
             wm.decoder.to(memory_format=torch.channels_last)
-            wm.channels_last = True
+        wm.channels_last = use_channels_last_batches(self.device, self.precision) and wm.obs_key == "image"
         if cfg.train.compile:
             for mod in (wm.encoder, wm.decoder):
                 mod.compile()

@@ -59,5 +59,17 @@ def make_scaler(device: torch.device, precision: str) -> torch.amp.GradScaler:
 
 
 def use_channels_last(device: torch.device, precision: str) -> bool:
-    """channels_last convolutions: on CUDA always, on CPU under bf16 (oneDNN's fast path)."""
+    """channels_last conv weights: on CUDA always, on CPU under bf16 (oneDNN's fast path)."""
     return device.type == "cuda" or precision == "bf16"
+
+
+# Below this many frames a conv input stays NCHW (acting: 1..16 frames), at or above it (a training batch of
+# B*T frames) it is made channels_last. On CPU in fp32, with the weights left NCHW, oneDNN then runs the
+# training convolutions in its channels_last kernels, which were faster for the paper encoder at 800 frames;
+# at 1 frame a channels_last encoder pass took 5.3 ms against 2.9 ms NCHW (2026-12-16, one thread).
+CHANNELS_LAST_MIN_FRAMES = 64
+
+
+def use_channels_last_batches(device: torch.device, precision: str) -> bool:
+    """Whether training batches of images go channels_last (see CHANNELS_LAST_MIN_FRAMES)."""
+    return use_channels_last(device, precision) or (device.type == "cpu" and precision == "fp32")

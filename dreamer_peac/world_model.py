@@ -16,6 +16,7 @@ from torch import nn
 
 from .nets import (RSSM, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, ScalarHead, kl_balanced,
                    preprocess_image, unit_normal_nll)
+from .precision import CHANNELS_LAST_MIN_FRAMES
 
 Tensor = torch.Tensor
 
@@ -53,7 +54,7 @@ class WorldModel(nn.Module):
 
     def encode(self, x: Tensor) -> Tensor:
         """Preprocessed obs (N, *obs_shape) -> embedding (N, E); all B*T frames in one conv pass."""
-        if self.channels_last and x.dim() == 4:
+        if self.channels_last and x.dim() == 4 and x.shape[0] >= CHANNELS_LAST_MIN_FRAMES:
             x = x.contiguous(memory_format=torch.channels_last)
         return self.encoder(x)
 
@@ -82,7 +83,7 @@ class WorldModel(nn.Module):
 
     def decode(self, feat: Tensor) -> Tensor:
         """(N, F) -> reconstruction mean (N, *obs_shape); all B*T at once."""
-        out = self.decoder(feat, channels_last=self.channels_last)
+        out = self.decoder(feat, channels_last=self.channels_last and feat.shape[0] >= CHANNELS_LAST_MIN_FRAMES)
         return out.reshape(out.shape[0], *self.obs_shape)
 
     # ---- loss ----------------------------------------------------------------------------------
@@ -100,7 +101,7 @@ class WorldModel(nn.Module):
 
         target = post.pop("obs").flatten(0, 1)                           # (BT, *obs)
         recon = self.decode(head_in("decoder").flatten(0, 1))
-        if self.channels_last and target.dim() == 4:
+        if self.channels_last and target.dim() == 4 and target.shape[0] >= CHANNELS_LAST_MIN_FRAMES:
             target = target.contiguous(memory_format=torch.channels_last)
         image_nll = unit_normal_nll(recon.float(), target, len(self.obs_shape)).mean()
         loss = m.image_scale * image_nll + m.kl_scale * kl_loss

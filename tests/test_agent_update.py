@@ -190,3 +190,41 @@ def test_precision_resolution():
     assert resolve_precision("fp32", cpu) == "fp32"
     with pytest.raises(ValueError):
         resolve_precision("fp16", cpu)
+
+
+def test_fp32_channels_last_batches_same_function():
+    """CPU fp32: training batches (>= CHANNELS_LAST_MIN_FRAMES frames) go channels_last, acting batches stay
+    NCHW, and both layouts compute the same encoder/decoder outputs and gradients."""
+    from dreamer_peac.precision import CHANNELS_LAST_MIN_FRAMES
+
+    agent = make_agent("dreamer", "train", "train.precision=fp32")
+    wm = agent.wm
+    assert wm.channels_last and not agent.channels_last       # batches channels_last, weights NCHW
+    seen = []
+    hook = wm.encoder.net[0].register_forward_pre_hook(
+        lambda mod, inp: seen.append(inp[0].is_contiguous(memory_format=torch.channels_last)))
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(CHANNELS_LAST_MIN_FRAMES, 3, 64, 64, generator=g) - 0.5
+    feat = torch.randn(CHANNELS_LAST_MIN_FRAMES, wm.feat_dim, generator=g)
+    outs = {}
+    for flag in (True, False):
+        wm.channels_last = flag
+        wm.zero_grad()
+        e = wm.encode(x)
+        r = wm.decode(feat)
+        (e.square().mean() + r.square().mean()).backward()
+        outs[flag] = (e.detach(), wm.encoder.net[0].weight.grad.clone(), r.detach(),
+                      wm.decoder.net[-1].weight.grad.clone())
+    hook.remove()
+    assert seen == [True, False]
+    torch.testing.assert_close(outs[True][0], outs[False][0], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(outs[True][1], outs[False][1], rtol=1e-3, atol=1e-6)
+    torch.testing.assert_close(outs[True][2], outs[False][2], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(outs[True][3], outs[False][3], rtol=1e-3, atol=1e-6)
+    seen.clear()
+    wm.channels_last = True
+    hook = wm.encoder.net[0].register_forward_pre_hook(
+        lambda mod, inp: seen.append(inp[0].is_contiguous(memory_format=torch.channels_last)))
+    wm.encode(x[:2])
+    hook.remove()
+    assert seen == [False]                                   # acting-size input stays NCHW
