@@ -56,11 +56,10 @@ import weakref
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
-import gymnasium as gym
 import numpy as np
 
 from envs import a1_tasks as T
-from envs.actions import ActionProjector
+from envs.base import ClosesOnDelete, EmbodimentEnv, check_frames, check_int
 from envs.registry import EmbodimentSpec, SuiteSpec, get_suite
 from envs.rendering import chosen_backend, ensure_backend
 
@@ -302,12 +301,6 @@ def proprio_state(model, data, prev_action: np.ndarray, trunk_id: int) -> np.nda
 # ---------------------------------------------------------------------------------------------
 # Env
 # ---------------------------------------------------------------------------------------------
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
 _LIVE: "weakref.WeakSet[A1Env]" = weakref.WeakSet()
 _EXIT_HOOK = False
 
@@ -329,10 +322,11 @@ def make_a1_env(suite_spec, embodiment, task: str, **kw) -> "A1Env":
     return A1Env(suite_spec, embodiment, task, **kw)
 
 
-class A1Env(gym.Env):
-    """A1 with one failed joint on one task (module doc). Built by :func:`envs.make_env`."""
+class A1Env(ClosesOnDelete, EmbodimentEnv):
+    """A1 with one failed joint on one task (module doc; the common frame: envs/base.py). Built by
+    :func:`envs.make_env`."""
 
-    metadata = {"render_modes": ["rgb_array"]}
+    _ENDED = "after the episode ended"      # a fall or the step limit
 
     def __init__(self, suite, embodiment, task: str, seed: Optional[int] = 0, image_size: int = 64,
                  action_repeat: int = DEFAULT_ACTION_REPEAT,
@@ -345,13 +339,11 @@ class A1Env(gym.Env):
             raise ValueError(f"suite {spec.name!r} is not an A1 suite (kind {spec.kind!r})")
         spec.check_task(task)
         emb = embodiment if isinstance(embodiment, EmbodimentSpec) else spec.embodiment(embodiment)
-        image_size = _check_int("image_size", image_size, 1)
-        action_repeat = _check_int("action_repeat", action_repeat, 1)
-        episode_frames = _check_int("episode_frames", episode_frames, 1)
-        if episode_frames < action_repeat or episode_frames % action_repeat:
-            raise ValueError(f"episode_frames must be a positive multiple of action_repeat="
-                             f"{action_repeat}, got {episode_frames!r}")
-        _check_int("shadowsize", shadowsize, 0)
+        image_size = check_int("image_size", image_size, 1)
+        action_repeat = check_int("action_repeat", action_repeat, 1)
+        episode_frames = check_int("episode_frames", episode_frames, 1)
+        check_frames(action_repeat, episode_frames)
+        check_int("shadowsize", shadowsize, 0)
         if terrain is None:
             terrain = T.PRETRAIN_TERRAIN if reward_free else task
         if terrain not in T.TERRAINS:
@@ -377,53 +369,23 @@ class A1Env(gym.Env):
         self._jnt_lo = m.jnt_range[1:, 0].copy()      # joint 0 is the free joint
         self._jnt_hi = m.jnt_range[1:, 1].copy()
 
-        self.suite, self.embodiment, self.task_name, self.terrain = spec, emb, task, terrain
+        self._setup(spec, emb, task, reward_free, render_mode,
+                    chosen_backend() or os.environ.get("MUJOCO_GL"), action_repeat, episode_frames)
+        self.terrain = terrain
         self.failed_joint = failed
-        self.reward_free = bool(reward_free)
-        self.render_mode = render_mode
-        self.render_backend = chosen_backend() or os.environ.get("MUJOCO_GL")
         self._size = image_size
         self._pixels = bool(pixels)
         self._obs_state = bool(obs_state)
-        self._action_repeat = action_repeat
-        self._episode_frames = episode_frames
-        self._max_steps = episode_frames // action_repeat
         self._rng = np.random.default_rng(seed)
         self._renderer = None
         self.layout: Optional[T.Layout] = None
         self._prev_action = np.zeros(NUM_JOINTS)
-        self._elapsed = 0
-        self._needs_reset = True
-        self.image_out: Optional[np.ndarray] = None   # optional caller buffer (3,H,W) uint8
-        self._last_image: Optional[np.ndarray] = None
 
-        self.projector = ActionProjector(NUM_JOINTS, spec.action_dim)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
-        spaces = {}
-        if self._pixels:
-            spaces["image"] = gym.spaces.Box(0, 255, (3, image_size, image_size), np.uint8)
-        spaces["embodiment_id"] = gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64)
-        if self._obs_state:
-            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)
-        self.observation_space = gym.spaces.Dict(spaces)
-        self._info = {"embodiment_id": emb.id, "embodiment_name": emb.name,
-                      "embodiment_scale": emb.scale, "embodiment_params": dict(emb.params),
-                      "split": emb.split,
-                      "failed_joint": None if failed is None else JOINT_LABELS[failed]}
+        self._build_spaces(NUM_JOINTS, image_size if self._pixels else None,
+                           STATE_DIM if self._obs_state else None)
+        self._set_info(failed_joint=None if failed is None else JOINT_LABELS[failed])
 
     # ------------------------------------------------------------------------------------------
-    @property
-    def elapsed_steps(self) -> int:
-        return self._elapsed
-
-    @property
-    def max_episode_steps(self) -> int:
-        return self._max_steps
-
-    @property
-    def action_repeat(self) -> int:
-        return self._action_repeat
-
     @property
     def trunk_id(self) -> int:
         return self._trunk
@@ -457,14 +419,8 @@ class A1Env(gym.Env):
     def _observe(self) -> Dict[str, np.ndarray]:
         obs = {}
         if self._pixels:
-            chw = self.render_frame().transpose(2, 0, 1)
-            if self.image_out is not None:
-                np.copyto(self.image_out, chw)
-                image = self.image_out
-            else:
-                image = np.ascontiguousarray(chw)
-            obs["image"] = self._last_image = image
-        obs["embodiment_id"] = np.array(self.embodiment.id, np.int64)
+            obs["image"] = self._keep_frame(self.render_frame().transpose(2, 0, 1))
+        obs["embodiment_id"] = self._embodiment_obs()
         if self._obs_state:
             obs["state"] = proprio_state(self.model, self.data, self._prev_action, self._trunk)
         return obs
@@ -482,20 +438,13 @@ class A1Env(gym.Env):
         d.ctrl[:] = HOME
         mj.mj_forward(m, d)
         self._prev_action[:] = 0.0
-        self._elapsed = 0
-        self._needs_reset = False
+        self._start_episode()
         info = self._new_info()
         info["obstacles"] = [dict(o) for o in self.layout.obstacles]
         return self._observe(), info
 
     def step(self, action):
-        if self._needs_reset:
-            raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.projector.unified_dim,):
-            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has non-finite values: {a}")
+        a = self._checked_action(action)
         mj, m, d = self._mj, self.model, self.data
         d.ctrl[:] = self.targets(a)
         reward, reason = 0.0, None
@@ -507,35 +456,15 @@ class A1Env(gym.Env):
             if reason is not None:
                 break
         self._prev_action = np.clip(self.projector.to_native(np.clip(a, -1, 1)), -1, 1)
-        self._elapsed += 1
         terminated = reason is not None
-        truncated = (not terminated) and self._elapsed >= self._max_steps
-        self._needs_reset = terminated or truncated
+        truncated = self._end_step(terminated)
         info = self._new_info()
         if terminated:
             info["fall"] = reason
         return self._observe(), (0.0 if self.reward_free else float(reward)), terminated, truncated, info
-
-    def _new_info(self) -> dict:
-        """A fresh info dict (nothing shared between calls)."""
-        info = dict(self._info)
-        info["embodiment_params"] = dict(self.embodiment.params)
-        return info
-
-    def render(self):
-        """The last observed frame as (H, W, 3) uint8."""
-        if self._last_image is None:
-            return None
-        return self._last_image.transpose(1, 2, 0)
 
     def close(self):
         r = self.__dict__.get("_renderer")
         self._renderer = None
         if r is not None:
             r.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:   # noqa: BLE001 (interpreter shutdown)
-            pass

@@ -33,7 +33,7 @@ from typing import Callable, Dict, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 
-from envs.actions import ActionProjector
+from envs.base import EmbodimentEnv
 from envs.registry import EmbodimentSpec, SuiteSpec, get_suite
 from envs.rendering import chosen_backend, ensure_backend
 
@@ -184,10 +184,9 @@ def validate_args(suite: SuiteSpec, task: str, embodiment_id, image_size, action
     return emb, int(camera)
 
 
-class DMCEnv(gym.Env):
-    """A DMC embodiment as a gymnasium env (see module doc). Built by :func:`envs.make_env`."""
-
-    metadata = {"render_modes": ["rgb_array"]}
+class DMCEnv(EmbodimentEnv):
+    """A DMC embodiment as a gymnasium env (see module doc; the common frame: envs/base.py). Built by
+    :func:`envs.make_env`."""
 
     def __init__(self, suite: str, task: str, embodiment_id: int, seed: Optional[int] = 0,
                  image_size: int = 64, action_repeat: int = 2, episode_frames: int = 1000,
@@ -202,10 +201,8 @@ class DMCEnv(gym.Env):
                                     episode_frames, camera, shadowsize)
         robot = spec.robot_of(emb.id)
         robot_task = spec.task_for(emb.id, task)     # a mixed suite's pair: this robot's part
-        self.suite, self.embodiment, self.task_name = spec, emb, task
-        self.reward_free = bool(reward_free)
-        self.render_mode = render_mode
-        self.render_backend = chosen_backend()
+        self._setup(spec, emb, task, reward_free, render_mode, chosen_backend(), action_repeat,
+                    episode_frames)
         domain = DOMAINS[robot]
         taskdef = _tasks.get_task(robot, robot_task)
         self.robot, self.robot_task = robot, robot_task
@@ -231,8 +228,6 @@ class DMCEnv(gym.Env):
         self._domain, self._task = domain, taskdef
         self._reward_fn = None if self.reward_free else taskdef.reward
         self._n_sub_steps = int(round(domain.control_timestep / physics.model.opt.timestep))
-        self._action_repeat = int(action_repeat)
-        self._max_steps = int(episode_frames) // int(action_repeat)
         self._obs_state = bool(obs_state)
         self._obs_scale = bool(obs_scale)
         self._pixels = bool(pixels)
@@ -242,72 +237,44 @@ class DMCEnv(gym.Env):
         self._camera_id = camera
         self._camera: Optional[Camera] = None          # created on first render (GL context)
         self._random = np.random.RandomState(seed)
-        self._elapsed = 0
-        self._needs_reset = True
-        self.image_out: Optional[np.ndarray] = None   # optional caller buffer (3,H,W) uint8
-        self._last_image: Optional[np.ndarray] = None
 
         # --- spaces ---
         native = int(physics.model.nu)
         if native != emb.action_dim:
             raise ValueError(f"embodiment {emb.name!r}: the registry says {emb.action_dim} actuators, "
                              f"the {robot} model has {native}; fix envs/registry.py")
-        self.projector = ActionProjector(native, spec.action_dim)
         self._ctrl_offset, self._ctrl_scale = ctrl_affine(
             physics.model.actuator_ctrlrange, physics.model.actuator_ctrllimited.astype(bool))
         self._state_dim = max(DOMAINS[r].state_dim for r in spec.robots)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
-        spaces = {}
-        if self._pixels:
-            spaces["image"] = gym.spaces.Box(0, 255, (3, self._size, self._size), np.uint8)
-        spaces["embodiment_id"] = gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64)
         if self._obs_state:
             dim = domain.state(physics).shape[0]
             if dim != domain.state_dim:
                 raise ValueError(f"{robot} state has {dim} dims, DOMAINS says {domain.state_dim}")
-            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (self._state_dim,), np.float32)
+        extra = {}
         if self._obs_scale:
-            spaces["embodiment_scale"] = gym.spaces.Box(0.0, np.inf, (), np.float32)
-        self.observation_space = gym.spaces.Dict(spaces)
+            extra["embodiment_scale"] = gym.spaces.Box(0.0, np.inf, (), np.float32)
+        self._build_spaces(native, self._size if self._pixels else None,
+                           self._state_dim if self._obs_state else None, **extra)
         self._scale_obs = np.asarray(emb.scale if emb.scale is not None else np.nan, np.float32)
-        self._info = {"embodiment_id": emb.id, "embodiment_name": emb.name,
-                      "embodiment_scale": emb.scale, "embodiment_params": dict(emb.params),
-                      "split": emb.split, "robot": robot, "robot_task": robot_task}
+        self._set_info(robot=robot, robot_task=robot_task)
 
     # ------------------------------------------------------------------------------------------
     @property
     def camera_id(self) -> int:
         return self._camera_id
 
-    @property
-    def elapsed_steps(self) -> int:
-        return self._elapsed
-
-    @property
-    def max_episode_steps(self) -> int:
-        return self._max_steps
-
     def _render_frame(self) -> np.ndarray:
         if self._camera is None:
             self._camera = Camera(self.physics, height=self._size, width=self._size,
                                   camera_id=self._camera_id)
         rgb = self._camera.render()                 # (H, W, 3) view of the camera's own buffer
-        chw = rgb.transpose(2, 0, 1)
-        if self.image_out is not None:
-            np.copyto(self.image_out, chw)
-            return self.image_out
-        return np.ascontiguousarray(chw)
-
-    def _new_info(self) -> dict:
-        info = dict(self._info)
-        info["embodiment_params"] = dict(self.embodiment.params)
-        return info
+        return self._keep_frame(rgb.transpose(2, 0, 1))
 
     def _observe(self) -> Dict[str, np.ndarray]:
         obs = {}
         if self._pixels:
-            obs["image"] = self._last_image = self._render_frame()
-        obs["embodiment_id"] = np.array(self.embodiment.id, np.int64)
+            obs["image"] = self._render_frame()
+        obs["embodiment_id"] = self._embodiment_obs()
         if self._obs_state:
             state = self._domain.state(self.physics)
             if state.shape[0] < self._state_dim:      # mixed suites: zero padding to one shape
@@ -324,20 +291,11 @@ class DMCEnv(gym.Env):
             self._random = np.random.RandomState(seed)
         with self.physics.reset_context():
             self._task.initialize(self.physics, self._random)
-        self._elapsed = 0
-        self._needs_reset = False
+        self._start_episode()
         return self._observe(), self._new_info()
 
     def step(self, action):
-        if self._needs_reset:
-            raise RuntimeError("step() called before reset() or after the episode ended "
-                               "(truncated=True); call reset()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.projector.unified_dim,):
-            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got "
-                             f"{a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has non-finite values: {a}")
+        a = self._checked_action(action)
         native = self.projector.to_native(np.clip(a, -1.0, 1.0))
         ctrl = self._ctrl_offset + self._ctrl_scale * native     # [-1, 1] -> ctrlrange (module doc)
         physics, reward_fn = self.physics, self._reward_fn
@@ -347,16 +305,8 @@ class DMCEnv(gym.Env):
             physics.step(self._n_sub_steps)
             if reward_fn is not None:
                 reward += reward_fn(physics)
-        self._elapsed += 1
-        truncated = self._elapsed >= self._max_steps
-        self._needs_reset = truncated
+        truncated = self._end_step()
         return self._observe(), float(reward), False, truncated, self._new_info()
-
-    def render(self):
-        """The last observed frame as (H, W, 3) uint8."""
-        if self._last_image is None:
-            return None
-        return self._last_image.transpose(1, 2, 0)
 
     def close(self):
         cam, self._camera = self._camera, None

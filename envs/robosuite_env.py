@@ -58,10 +58,9 @@ import logging
 import os
 from typing import Dict, List, Mapping, Optional, Sequence
 
-import gymnasium as gym
 import numpy as np
 
-from envs.actions import ActionProjector
+from envs.base import ClosesOnDelete, EmbodimentEnv, check_frames, check_int
 from envs.registry import EmbodimentSpec, SuiteSpec, get_suite
 from envs.rendering import chosen_backend, ensure_backend
 
@@ -212,12 +211,6 @@ def proprio_state(env) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # Construction
 # ---------------------------------------------------------------------------------------------
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def robosuite_kwargs(env_name: str, robot: str, seed: Optional[int], image_size: int,
                      episode_frames: int, reward_shaping: bool = True) -> dict:
     """The ``robosuite.make`` arguments this module uses (also used by the raw benchmark)."""
@@ -270,10 +263,9 @@ def make_robosuite_env(suite_spec, embodiment_spec, task: str, seed: Optional[in
                         reward_free=reward_free, obs_state=obs_state, **kw)
 
 
-class RobosuiteEnv(gym.Env):
-    """A robosuite (task, arm) pair as a gymnasium env. Built by :func:`envs.make_env`."""
-
-    metadata = {"render_modes": ["rgb_array"]}
+class RobosuiteEnv(ClosesOnDelete, EmbodimentEnv):
+    """A robosuite (task, arm) pair as a gymnasium env (the common frame: envs/base.py). Built by
+    :func:`envs.make_env`."""
 
     def __init__(self, suite, embodiment, task: str, seed: Optional[int] = 0,
                  image_size: int = 64, reward_free: bool = False, obs_state: bool = False,
@@ -290,16 +282,14 @@ class RobosuiteEnv(gym.Env):
             raise ValueError(f"unknown robosuite task {task!r}; valid tasks: {sorted(TASKS)}")
         # an EmbodimentSpec outside the suite's table (another robosuite arm) is allowed
         emb = embodiment if isinstance(embodiment, EmbodimentSpec) else spec.embodiment(embodiment)
-        image_size = _check_int("image_size", image_size, 1)
-        action_repeat = _check_int("action_repeat", action_repeat, 1)
+        image_size = check_int("image_size", image_size, 1)
+        action_repeat = check_int("action_repeat", action_repeat, 1)
         if horizon is not None:
-            horizon = _check_int("horizon", horizon, 1)
+            horizon = check_int("horizon", horizon, 1)
             episode_frames = horizon * action_repeat
-        episode_frames = _check_int("episode_frames", episode_frames, 1)
-        if episode_frames < action_repeat or episode_frames % action_repeat:
-            raise ValueError(f"episode_frames must be a positive multiple of action_repeat="
-                             f"{action_repeat}, got {episode_frames!r}")
-        shadowsize = _check_int("shadowsize", shadowsize, 0)
+        episode_frames = check_int("episode_frames", episode_frames, 1)
+        check_frames(action_repeat, episode_frames)
+        shadowsize = check_int("shadowsize", shadowsize, 0)
         if not isinstance(camera, str) or not camera:
             raise ValueError(f"camera must be a camera name such as {CAMERA!r}, got {camera!r}")
 
@@ -310,15 +300,10 @@ class RobosuiteEnv(gym.Env):
                              f"{spec.name!r}); robosuite robots: {sorted(rs.ALL_ROBOTS)}")
         env_name = TASKS[task]
 
-        self.suite, self.embodiment, self.task_name = spec, emb, task
+        self._setup(spec, emb, task, reward_free, render_mode,
+                    chosen_backend() or os.environ.get("MUJOCO_GL"), action_repeat, episode_frames)
         self.robot, self.env_name, self.camera = robot, env_name, camera
-        self.reward_free = bool(reward_free)
-        self.render_mode = render_mode
-        self.render_backend = chosen_backend() or os.environ.get("MUJOCO_GL")
         self._size = image_size
-        self._action_repeat = action_repeat
-        self._episode_frames = episode_frames
-        self._max_steps = episode_frames // action_repeat
         self._obs_state = bool(obs_state)
 
         kwargs = robosuite_kwargs(env_name, robot, seed, image_size, episode_frames,
@@ -349,27 +334,12 @@ class RobosuiteEnv(gym.Env):
 
         # --- spaces ---
         self.native_action_dim = int(env.action_dim)
-        self.projector = ActionProjector(self.native_action_dim, spec.action_dim)
         low, high = env.action_spec
         self._native_low = np.asarray(low, np.float64)
         self._native_high = np.asarray(high, np.float64)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
-        spaces = {
-            "image": gym.spaces.Box(0, 255, (3, image_size, image_size), np.uint8),
-            "embodiment_id": gym.spaces.Box(0, spec.num_embodiments - 1, (), np.int64),
-        }
-        if self._obs_state:
-            dim = proprio_state(env).shape[0]
-            spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
-        self.observation_space = gym.spaces.Dict(spaces)
-        self._info = {"embodiment_id": emb.id, "embodiment_name": emb.name,
-                      "embodiment_scale": emb.scale, "embodiment_params": dict(emb.params),
-                      "split": emb.split, "robot": robot}
-
-        self._elapsed = 0
-        self._needs_reset = True
-        self.image_out: Optional[np.ndarray] = None   # optional caller buffer (3,H,W) uint8
-        self._last_image: Optional[np.ndarray] = None
+        self._build_spaces(self.native_action_dim, image_size,
+                           proprio_state(env).shape[0] if self._obs_state else None)
+        self._set_info(robot=robot)
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -380,22 +350,6 @@ class RobosuiteEnv(gym.Env):
     @property
     def sim(self):
         return self._env.sim
-
-    @property
-    def elapsed_steps(self) -> int:
-        return self._elapsed
-
-    @property
-    def max_episode_steps(self) -> int:
-        return self._max_steps
-
-    @property
-    def episode_frames(self) -> int:
-        return self._episode_frames
-
-    @property
-    def action_repeat(self) -> int:
-        return self._action_repeat
 
     def _render_context(self):
         ctx = self._env.sim._render_context_offscreen   # noqa: SLF001
@@ -415,22 +369,9 @@ class RobosuiteEnv(gym.Env):
         ctx.gl_ctx.make_current()      # another env of this process may own the current context
         return self._env.sim.render(width=self._size, height=self._size, camera_name=self.camera)
 
-    def _render_frame(self) -> np.ndarray:
-        chw = self.render_raw()[::-1].transpose(2, 0, 1)     # upright, channels first
-        if self.image_out is not None:
-            np.copyto(self.image_out, chw)
-            return self.image_out
-        return np.ascontiguousarray(chw)
-
-    def _new_info(self) -> dict:
-        info = dict(self._info)
-        info["embodiment_params"] = dict(self.embodiment.params)
-        return info
-
     def _observe(self) -> Dict[str, np.ndarray]:
-        image = self._render_frame()
-        self._last_image = image
-        obs = {"image": image, "embodiment_id": np.array(self.embodiment.id, np.int64)}
+        image = self._keep_frame(self.render_raw()[::-1].transpose(2, 0, 1))   # upright, channels first
+        obs = {"image": image, "embodiment_id": self._embodiment_obs()}
         if self._obs_state:
             obs["state"] = proprio_state(self._env)
         return obs
@@ -441,19 +382,11 @@ class RobosuiteEnv(gym.Env):
             # robosuite's samplers and robots hold references to env.rng: reseed it in place
             self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         self._env.reset()
-        self._elapsed = 0
-        self._needs_reset = False
+        self._start_episode()
         return self._observe(), self._new_info()
 
     def step(self, action):
-        if self._needs_reset:
-            raise RuntimeError("step() called before reset() or after the episode ended "
-                               "(truncated=True); call reset()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.projector.unified_dim,):
-            raise ValueError(f"action must have shape ({self.projector.unified_dim},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has non-finite values: {a}")
+        a = self._checked_action(action)
         native = np.clip(self.projector.to_native(np.clip(a, -1.0, 1.0)),
                          self._native_low, self._native_high)
         env = self._env
@@ -461,21 +394,13 @@ class RobosuiteEnv(gym.Env):
         for _ in range(self._action_repeat):
             _, r, _, _ = env.step(native)
             reward += float(r)
-        self._elapsed += 1
-        truncated = self._elapsed >= self._max_steps
-        self._needs_reset = truncated
+        truncated = self._end_step()
         info = self._new_info()
         if self.reward_free:
             reward = 0.0
         else:
             info["success"] = bool(env._check_success())   # noqa: SLF001
         return self._observe(), float(reward), False, truncated, info
-
-    def render(self):
-        """The last observed frame as (H, W, 3) uint8."""
-        if self._last_image is None:
-            return None
-        return self._last_image.transpose(1, 2, 0)
 
     def close(self):
         env = self.__dict__.pop("_env", None)
@@ -492,12 +417,6 @@ class RobosuiteEnv(gym.Env):
             finally:
                 ctx.gl_ctx.free()
         env.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:   # noqa: BLE001 (interpreter shutdown)
-            pass
 
 
 def _suite_names() -> Sequence[str]:
