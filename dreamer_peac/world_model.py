@@ -60,8 +60,13 @@ class WorldModel(nn.Module):
 
     def observe(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
         """Posterior states of a batch: feat (B,T,F), deter, stoch, post/prior logits, obs (B,T,...)."""
-        obs = self.preprocess(batch[self.obs_key])
-        B, T = obs.shape[:2]
+        raw = batch[self.obs_key]
+        B, T = raw.shape[:2]
+        if self.channels_last and raw.dim() == 5 and B * T >= CHANNELS_LAST_MIN_FRAMES:
+            # Reorder the uint8 frames (a quarter of the bytes of floats); the float image keeps that layout,
+            # so the encoder input and the reconstruction target need no further copy.
+            raw = raw.flatten(0, 1).contiguous(memory_format=torch.channels_last).unflatten(0, (B, T))
+        obs = self.preprocess(raw)
         embed = self.encode(obs.flatten(0, 1)).unflatten(0, (B, T))
         post = self.rssm.observe(embed, batch["action"], batch["is_first"].bool())
         post["feat"] = self.rssm.feat(post["stoch"], post["deter"])
