@@ -42,8 +42,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .diayn import DIAYN
-from .urlb import (RunningMoments, SkillBaseline, knn_entropy, orthogonal_init, prev_skill_pairs, relu_mlp,
-                   unit_skills, units_or, use_sf_critic)
+from .urlb import SFSkillBaseline, masked_mean, orthogonal_init, particle_reward, prev_skill_pairs, relu_mlp
 
 Tensor = torch.Tensor
 
@@ -67,41 +66,29 @@ def lstsq_skill(phi: Tensor, reward: Tensor) -> Tensor:
     return (w / w.norm().clamp(min=1e-8)).to(phi.device)
 
 
-class APS(SkillBaseline, DIAYN):
+class APS(SFSkillBaseline, DIAYN):
     name = "aps"
     paper_name = "APS"
     reference = "Liu & Abbeel 2021, APS: Active Pretraining with Successor Features"
     summary = "successor features: k-NN entropy of phi(s) + w . phi(s), skills on the unit sphere"
-
-    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
-        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
-        mc = cfg.method
-        self.skill_net = APSNet(feat_dim, mc.num_skills, units_or(mc.baseline_units, feat_dim))
-        self.knn_moments = RunningMoments() if mc.knn_rms else None
-
-    def draw_skills(self, n, device):
-        return unit_skills(n, self.num_skills, device)
+    skill_net_cls = APSNet
 
     # ---- 1. losses ------------------------------------------------------------------------------
-    def aux_losses(self, post, batch):
+    def pretrain_losses(self, post, batch):
         losses, metrics = {}, {}
-        if self.finetuning:
-            return losses, metrics
         skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
         phi = self.skill_net(post["feat"][:, 1:].detach())                   # (B,T-1,K)
         score = (skill * phi).sum(-1)
-        losses["skill"] = -(score * valid).sum() / valid.sum().clamp(min=1)
+        losses["skill"] = -masked_mean(score, valid)
         metrics["aps_score"] = -losses["skill"].detach()
         return losses, metrics
 
     # ---- 2. reward ------------------------------------------------------------------------------
     @torch.no_grad()
     def intrinsic_reward(self, traj, wm):
-        mc = self.cfg.method
         feat = traj["feat"].detach()                                         # (H+1,N,F)
         raw = self.skill_net(feat, norm=False)                               # (H+1,N,K)
-        ent = knn_entropy(raw.flatten(0, 1), mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log,
-                          self.knn_moments).view(feat.shape[:2])
+        ent = particle_reward(raw, self.cfg.method, self.knn_moments)       # (H+1,N)
         sf = (traj["extras"]["skill"][None].float() * F.normalize(raw, dim=-1)).sum(-1)
         reward = ent + sf
         return self.reward_norm(reward), {"r_aps_entropy": ent.mean(), "r_aps_sf": sf.mean()}
@@ -116,8 +103,3 @@ class APS(SkillBaseline, DIAYN):
             self.solved_skill.copy_(lstsq_skill(phi, batch["reward"].flatten()))
             self.solved.fill_(True)
         self._solved_seen = True
-
-    def make_behavior(self, default_factory):
-        if self.finetuning and not self.regress:
-            return super().make_behavior(default_factory)                   # the meta-controller
-        return use_sf_critic(default_factory(), self.num_skills, self.cfg)

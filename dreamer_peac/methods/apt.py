@@ -13,8 +13,7 @@ Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
 """
 from __future__ import annotations
 
-from ..nets import StreamNorm
-from .urlb import ExplorationBaseline, RunningMoments, knn_entropy
+from .urlb import ExplorationBaseline, RunningMoments, make_reward_norm, particle_reward
 
 
 class APT(ExplorationBaseline):
@@ -25,14 +24,10 @@ class APT(ExplorationBaseline):
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
-        mc = cfg.method
         if self.pretraining:
-            self.knn_moments = RunningMoments() if mc.knn_rms else None
-            self.reward_norm = StreamNorm(mc.reward_norm_momentum, enabled=mc.reward_norm)
+            self.knn_moments = RunningMoments() if cfg.method.knn_rms else None
+            self.reward_norm = make_reward_norm(cfg)
 
     def intrinsic_reward(self, traj, wm):
-        mc = self.cfg.method
-        deter = traj["deter"].detach()                                       # (H+1,N,D)
-        r = knn_entropy(deter.flatten(0, 1), mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log,
-                        self.knn_moments).view(deter.shape[:2])              # (H+1,N)
+        r = particle_reward(traj["deter"].detach(), self.cfg.method, self.knn_moments)   # (H+1,N)
         return self.reward_norm(r), {"r_apt": r.mean()}

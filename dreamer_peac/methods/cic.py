@@ -43,8 +43,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .diayn import DIAYN
-from .urlb import (RunningMoments, SkillBaseline, knn_entropy, orthogonal_init, prev_skill_pairs, relu_mlp,
-                   unit_skills, units_or, use_sf_critic)
+from .urlb import SFSkillBaseline, orthogonal_init, particle_reward, prev_skill_pairs, relu_mlp
 
 Tensor = torch.Tensor
 
@@ -80,26 +79,16 @@ def cic_loss(query: Tensor, key: Tensor, temp: float, valid: Tensor = None) -> T
     return loss if valid is None else torch.where(valid, loss, torch.zeros_like(loss))
 
 
-class CIC(SkillBaseline, DIAYN):
+class CIC(SFSkillBaseline, DIAYN):
     name = "cic"
     paper_name = "CIC"
     reference = "Laskin et al. 2022, CIC: Contrastive Intrinsic Control for Unsupervised Skill Discovery"
     summary = "contrastive skill/transition loss; k-NN entropy reward of the learned state embedding"
-
-    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
-        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
-        mc = cfg.method
-        self.skill_net = CICNet(feat_dim, mc.num_skills, units_or(mc.baseline_units, feat_dim))
-        self.knn_moments = RunningMoments() if mc.knn_rms else None
-
-    def draw_skills(self, n, device):
-        return unit_skills(n, self.num_skills, device)
+    skill_net_cls = CICNet
 
     # ---- 1. losses ------------------------------------------------------------------------------
-    def aux_losses(self, post, batch):
+    def pretrain_losses(self, post, batch):
         losses, metrics = {}, {}
-        if self.finetuning:
-            return losses, metrics
         feat = post["feat"].detach()                                         # (B,T,F)
         skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
         rows = valid.flatten().bool()                                        # transitions inside episodes
@@ -113,15 +102,7 @@ class CIC(SkillBaseline, DIAYN):
     # ---- 2. reward ------------------------------------------------------------------------------
     @torch.no_grad()
     def intrinsic_reward(self, traj, wm):
-        mc = self.cfg.method
         feat = traj["feat"].detach()                                         # (H+1,N,F)
         rep = self.skill_net.state_net(feat).float()                         # (H+1,N,K)
-        r = knn_entropy(rep.flatten(0, 1), mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log,
-                        self.knn_moments).view(feat.shape[:2])
+        r = particle_reward(rep, self.cfg.method, self.knn_moments)         # (H+1,N)
         return self.reward_norm(r), {"r_cic_entropy": r.mean()}
-
-    # ---- 6. behaviour ---------------------------------------------------------------------------
-    def make_behavior(self, default_factory):
-        if self.finetuning and not self.regress:
-            return super().make_behavior(default_factory)                   # the meta-controller
-        return use_sf_critic(default_factory(), self.num_skills, self.cfg)

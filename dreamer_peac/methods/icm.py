@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import torch
 
-from .urlb import (ExplorationBaseline, ReplayRewardHead, check_dim, embed_dim, next_step_valid,
-                   orthogonal_init, relu_mlp, units_or)
+from .urlb import (ExplorationBaseline, ReplayRewardHead, embed_sizes, masked_mean, next_step_valid,
+                   orthogonal_init, relu_mlp)
 
 Tensor = torch.Tensor
 
@@ -52,37 +52,24 @@ class ICM(ReplayRewardHead, ExplorationBaseline):
     paper_name = "ICM"
     reference = "Pathak et al. 2017, Curiosity-driven Exploration by Self-supervised Prediction"
     summary = "forward-model error on world-model embeddings, regressed by a reward head"
+    pretrain_groups = {"icm": ("icm",), "intr_head": ("intr_head",)}
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
         if self.pretraining:
-            self.embed_dim = embed_dim(cfg)
-            self.icm = ForwardModel(self.embed_dim, act_dim, units_or(cfg.method.baseline_units, self.embed_dim))
+            self.embed_dim, units = embed_sizes(cfg)
+            self.icm = ForwardModel(self.embed_dim, act_dim, units)
             self.make_intr_head(cfg, feat_dim)
 
-    def aux_groups(self):
-        groups = super().aux_groups()
-        if self.pretraining:
-            groups["icm"] = (["icm"], self.cfg.model.wm_lr)
-            groups["intr_head"] = (["intr_head"], self.cfg.model.wm_lr)
-        return groups
-
-    def aux_losses(self, post, batch):
-        losses, metrics = super().aux_losses(post, batch)
-        if not self.pretraining:
-            return losses, metrics
-        embed = post["embed"].detach()                                       # (B,T,E)
-        check_dim(embed, self.embed_dim, "the world model's embedding", "check model.encoder / env.image_size")
+    def pretrain_losses(self, post, batch):
+        losses, metrics = {}, {}
+        embed = self.replay_embed(post)                                      # (B,T,E)
         valid = next_step_valid(batch)                                       # (B,T-1)
         err = icm_error(self.icm, embed, batch["action"])                    # (B,T-1)
-        denom = valid.sum().clamp(min=1)
-        losses["icm"] = (err * valid).sum() / denom
+        losses["icm"] = masked_mean(err, valid)
         target = torch.log1p(self.cfg.method.icm_scale * err.detach())       # r_{t+1}
         head_post = {"feat": post["feat"][:, 1:]}
         losses["intr_head"] = self.intr_head_loss(head_post, target, valid)
         metrics["icm_error"] = losses["icm"].detach()
-        metrics["r_icm_replay"] = ((target * valid).sum() / denom).detach()
+        metrics["r_icm_replay"] = masked_mean(target, valid).detach()
         return losses, metrics
-
-    def intrinsic_reward(self, traj, wm):
-        return self.imagined_replay_reward(traj)

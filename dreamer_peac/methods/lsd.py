@@ -38,7 +38,7 @@ from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm
 
 from .diayn import DIAYN
-from .urlb import SkillBaseline, orthogonal_init, prev_skill_pairs, units_or
+from .urlb import SkillBaseline, masked_mean, orthogonal_init, prev_skill_pairs
 
 Tensor = torch.Tensor
 
@@ -72,21 +72,15 @@ class LSD(SkillBaseline, DIAYN):
     paper_name = "LSD"
     reference = "Park et al. 2022, Lipschitz-constrained Unsupervised Skill Discovery"
     summary = "1-Lipschitz phi(s); reward (phi(s') - phi(s)) . m(z) along imagined time"
-
-    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
-        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
-        mc = cfg.method
-        self.skill_net = LSDNet(feat_dim, mc.num_skills, units_or(mc.baseline_units, feat_dim))
+    skill_net_cls = LSDNet
 
     # ---- 1. losses ------------------------------------------------------------------------------
-    def aux_losses(self, post, batch):
+    def pretrain_losses(self, post, batch):
         losses, metrics = {}, {}
-        if self.finetuning:
-            return losses, metrics
         phi = self.skill_net(post["feat"].detach())                          # (B,T,K)
         skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
         gain = ((phi[:, 1:] - phi[:, :-1]) * skill_mask(skill)).sum(-1)      # (B,T-1)
-        losses["skill"] = -(gain * valid).sum() / valid.sum().clamp(min=1)
+        losses["skill"] = -masked_mean(gain, valid)
         metrics["lsd_gain"] = -losses["skill"].detach()
         return losses, metrics
 

@@ -19,8 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..nets import StreamNorm
-from .urlb import ExplorationBaseline, check_dim, embed_dim, next_step_valid, relu_mlp, units_or
+from .urlb import ExplorationBaseline, embed_sizes, make_reward_norm, masked_mean, next_step_valid, relu_mlp
 
 Tensor = torch.Tensor
 
@@ -47,33 +46,24 @@ class Plan2Explore(ExplorationBaseline):
     paper_name = "Plan2Explore"
     reference = "Sekar et al. 2020, Planning to Explore via Self-Supervised World Models"
     summary = "disagreement of an ensemble predicting the next embedding, in imagination"
+    pretrain_groups = {"ensemble": ("ensemble",)}
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
         if self.pretraining:
-            self.embed_dim = embed_dim(cfg)
+            self.embed_dim, units = embed_sizes(cfg)
             if cfg.method.p2e_models < 2:
                 raise ValueError("method.p2e_models must be >= 2 (a disagreement needs two models)")
-            self.ensemble = Ensemble(feat_dim, act_dim, self.embed_dim,
-                                     units_or(cfg.method.baseline_units, self.embed_dim), cfg.method.p2e_models)
-            self.reward_norm = StreamNorm(cfg.method.reward_norm_momentum, enabled=cfg.method.reward_norm)
+            self.ensemble = Ensemble(feat_dim, act_dim, self.embed_dim, units, cfg.method.p2e_models)
+            self.reward_norm = make_reward_norm(cfg)
 
-    def aux_groups(self):
-        groups = super().aux_groups()
-        if self.pretraining:
-            groups["ensemble"] = (["ensemble"], self.cfg.model.wm_lr)
-        return groups
-
-    def aux_losses(self, post, batch):
-        losses, metrics = super().aux_losses(post, batch)
-        if not self.pretraining:
-            return losses, metrics
-        embed = post["embed"].detach()                                       # (B,T,E)
-        check_dim(embed, self.embed_dim, "the world model's embedding", "check model.encoder / env.image_size")
+    def pretrain_losses(self, post, batch):
+        losses, metrics = {}, {}
+        embed = self.replay_embed(post)                                      # (B,T,E)
         preds = self.ensemble(post["feat"][:, :-1].detach(), batch["action"][:, 1:])    # (M,B,T-1,E)
         err = (embed[None, :, 1:].float() - preds).norm(dim=-1)              # (M,B,T-1)
         valid = next_step_valid(batch)                                       # (B,T-1)
-        losses["ensemble"] = (err.mean(0) * valid).sum() / valid.sum().clamp(min=1)
+        losses["ensemble"] = masked_mean(err.mean(0), valid)
         metrics["p2e_error"] = losses["ensemble"].detach()
         return losses, metrics
 

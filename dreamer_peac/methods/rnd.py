@@ -27,8 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..nets import ConvEncoder, preprocess_image
-from .urlb import (ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogonal_init, relu_mlp,
-                   units_or)
+from .urlb import ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogonal_init, relu_mlp, units_or
 
 Tensor = torch.Tensor
 
@@ -66,6 +65,7 @@ class RND(ReplayRewardHead, ExplorationBaseline):
     paper_name = "RND"
     reference = "Burda et al. 2019, Exploration by Random Network Distillation"
     summary = "prediction error of a frozen random conv network on pixels, regressed by a reward head"
+    pretrain_groups = {"rnd": ("predictor",), "intr_head": ("intr_head",)}
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
@@ -78,20 +78,11 @@ class RND(ReplayRewardHead, ExplorationBaseline):
             self.err_moments = RunningMoments()
             self.make_intr_head(cfg, feat_dim)
 
-    def aux_groups(self):
-        groups = super().aux_groups()
-        if self.pretraining:
-            groups["rnd"] = (["predictor"], self.cfg.model.wm_lr)
-            groups["intr_head"] = (["intr_head"], self.cfg.model.wm_lr)
-        return groups
-
     def frozen_modules(self):
         return super().frozen_modules() + (["method.target"] if self.pretraining else [])
 
-    def aux_losses(self, post, batch):
-        losses, metrics = super().aux_losses(post, batch)
-        if not self.pretraining:
-            return losses, metrics
+    def pretrain_losses(self, post, batch):
+        losses, metrics = {}, {}
         image = batch["image"]                                               # (B,T,3,H,W) uint8
         B, T = image.shape[:2]
         x = normalise_pixels(image.flatten(0, 1))
@@ -103,6 +94,3 @@ class RND(ReplayRewardHead, ExplorationBaseline):
         metrics["rnd_error"] = losses["rnd"].detach()
         metrics["r_rnd_replay"] = target.mean()
         return losses, metrics
-
-    def intrinsic_reward(self, traj, wm):
-        return self.imagined_replay_reward(traj)

@@ -32,10 +32,20 @@ ReplayRewardHead (mixin)      for ICM and RND, whose intrinsic reward is a funct
                               ScalarHead (F -> model.head_layers x model.head_units -> 1, unit-variance
                               Normal NLL, own Adam at model.wm_lr), so the world model never has a reward
                               head in pre-training.
+ExplorationBaseline           the frame of ICM, RND, Plan2Explore, APT: pre-training-only modules, each aux
+                              group (`pretrain_groups`) with its own Adam at model.wm_lr, losses from
+                              `pretrain_losses`; fine-tuning is a plain Dreamer (class doc).
+SkillBaseline / SFSkillBaseline  the frame of APS, CIC, LSD (on methods/diayn.py DIAYN): the method's own
+                              `skill_net_cls` as skill_net, losses from `pretrain_losses` (none in
+                              fine-tuning); APS and CIC add unit-sphere skills, the k-NN moments and the
+                              successor-feature critic.
+Small helpers: masked_mean(x, valid) = sum(x * valid) / max(sum(valid), 1); embed_sizes(cfg) = (E, U)
+with U = method.baseline_units or E; make_reward_norm(cfg) (running mean |r|, method.reward_norm*);
+particle_reward(rep (H+1,N,D), method cfg, moments) = knn_entropy over the (H+1)N imagined rows.
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import Dict, Optional, Tuple
 
 import torch
 from torch import nn
@@ -84,6 +94,24 @@ def units_or(value: int, default: int) -> int:
     return default if value <= 0 else value
 
 
+def embed_sizes(cfg) -> Tuple[int, int]:
+    """(E, U): the encoder's output size and the hidden width of a network on it (method.baseline_units,
+    0 = E, the official width)."""
+    e = embed_dim(cfg)
+    return e, units_or(cfg.method.baseline_units, e)
+
+
+def make_reward_norm(cfg) -> StreamNorm:
+    """The intrinsic reward's running mean-|r| normalisation (method.reward_norm, reward_norm_momentum)."""
+    mc = cfg.method
+    return StreamNorm(mc.reward_norm_momentum, enabled=mc.reward_norm)
+
+
+def masked_mean(x: Tensor, valid: Tensor) -> Tensor:
+    """sum(x * valid) / max(sum(valid), 1): the mean over the valid entries (0 if there are none)."""
+    return (x * valid).sum() / valid.sum().clamp(min=1)
+
+
 # ---- running moments -------------------------------------------------------------------------------
 class RunningMoments(nn.Module):
     """Running scalar mean M and variance S (CEURL `RMS`, formula in the module doc). Buffers are saved
@@ -117,6 +145,13 @@ class RunningMoments(nn.Module):
             self._pending = None
 
 
+def commit_moments(module: nn.Module) -> None:
+    """Commit every RunningMoments inside `module` (a method's `after_update`: the update was finite)."""
+    for mod in module.modules():
+        if isinstance(mod, RunningMoments):
+            mod.commit()
+
+
 # ---- particle-based entropy ------------------------------------------------------------------------
 @torch.no_grad()
 def knn_distances(source: Tensor, k: int, target: Optional[Tensor] = None, chunk: int = 2048) -> Tensor:
@@ -147,6 +182,14 @@ def knn_entropy(rep: Tensor, k: int, avg: bool = True, clip: float = 0.0, log: b
     return torch.log1p(r) if log else r
 
 
+@torch.no_grad()
+def particle_reward(rep: Tensor, mc, moments: Optional[RunningMoments]) -> Tensor:
+    """knn_entropy of every imagined row of `rep` (H+1, N, D) against all of them, with the method config's
+    knn_k / knn_avg / knn_clip / knn_log -> (H+1, N), detached."""
+    r = knn_entropy(rep.flatten(0, 1), mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log, moments)
+    return r.view(rep.shape[:2])
+
+
 # ---- replay-reward methods (ICM, RND) --------------------------------------------------------------
 class ReplayRewardHead:
     """Mixin for a Method whose intrinsic reward is computed on replay data and regressed by a reward head.
@@ -158,16 +201,19 @@ class ReplayRewardHead:
 
     def make_intr_head(self, cfg, feat_dim: int) -> None:
         self.intr_head = ScalarHead(feat_dim, cfg.model.head_layers, cfg.model.head_units)
-        self.reward_norm = StreamNorm(cfg.method.reward_norm_momentum, enabled=cfg.method.reward_norm)
+        self.reward_norm = make_reward_norm(cfg)
 
     def intr_head_loss(self, post, target: Tensor, valid: Tensor) -> Tensor:
         pred = self.intr_head(post["feat"].detach()).float()                 # (B,T)
         nll = unit_normal_nll(pred, target.detach().float(), 0)
-        return (nll * valid).sum() / valid.sum().clamp(min=1)
+        return masked_mean(nll, valid)
 
     def imagined_replay_reward(self, traj):
         r = self.intr_head(traj["feat"]).float()                             # (H+1,N)
         return self.reward_norm(r), {"r_intr_head": r.detach().mean()}
+
+    def intrinsic_reward(self, traj, wm):
+        return self.imagined_replay_reward(traj)
 
 
 def next_step_valid(batch) -> Tensor:
@@ -187,18 +233,46 @@ class ExplorationBaseline(Method):
     code turns these agents into a plain DreamerAgent (CEURL dreamer_finetune.py:110-124): the extrinsic
     reward head, reward normalisation off, actor entropy model.actor_ent (1e-4, dreamer_finetune.yaml:58-60;
     base.Method.actor_entropy), and world-model grad heads [decoder, reward] (the base class's
-    `official_finetune_heads`); the method's own networks are neither built nor copied."""
+    `official_finetune_heads`); the method's own networks are neither built nor copied.
+
+    A subclass builds its modules only when `self.pretraining`, names its optimiser groups in
+    `pretrain_groups` ({group: submodule names}, each an Adam at model.wm_lr) and returns their losses from
+    `pretrain_losses(post, batch)` (called in pre-training only)."""
 
     group = "exploration"
+    pretrain_groups: Dict[str, Tuple[str, ...]] = {}
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
         self.pretraining = self.phase == "pretrain"
 
+    def aux_groups(self):
+        groups = super().aux_groups()
+        if self.pretraining:
+            for name, modules in self.pretrain_groups.items():
+                groups[name] = (list(modules), self.cfg.model.wm_lr)
+        return groups
+
+    def aux_losses(self, post, batch):
+        losses, metrics = super().aux_losses(post, batch)
+        if self.pretraining:
+            extra_losses, extra_metrics = self.pretrain_losses(post, batch)
+            losses.update(extra_losses)
+            metrics.update(extra_metrics)
+        return losses, metrics
+
+    def pretrain_losses(self, post, batch):
+        """{group: loss}, metrics of the pre-training groups (none by default)."""
+        return {}, {}
+
+    def replay_embed(self, post) -> Tensor:
+        """sg(embed) (B,T,E) of the replay observations, checked against the size the method was built for."""
+        embed = post["embed"].detach()
+        check_dim(embed, self.embed_dim, "the world model's embedding", "check model.encoder / env.image_size")
+        return embed
+
     def after_update(self, updates: int) -> None:
-        for mod in self.modules():
-            if isinstance(mod, RunningMoments):
-                mod.commit()
+        commit_moments(self)
 
 
 # ---- the skill baselines' common pieces (APS, CIC, LSD; the skill plumbing itself is methods/diayn.py) ---
@@ -243,13 +317,44 @@ def use_sf_critic(behavior: nn.Module, skill_dim: int, cfg) -> nn.Module:
 
 class SkillBaseline:
     """Mixin for APS, CIC, LSD (subclasses of methods/diayn.py DIAYN, whose skill schedule, replay key,
-    fine-tuning hand-over (copy + freeze `skill_net`) and fine-tuning modes they reuse)."""
+    fine-tuning hand-over (copy + freeze `skill_net`) and fine-tuning modes they reuse).
+
+    `skill_net` is the subclass's `skill_net_cls(feat_dim, K, U)` (K = method.num_skills, U =
+    method.baseline_units or F), in place of DIAYN's discriminator; `pretrain_losses(post, batch)` gives the
+    aux losses in pre-training (fine-tuning has none: skill_net is frozen)."""
 
     group = "skill"
     official_finetune_heads = ("decoder",)            # their agent YAMLs: grad_heads [decoder]
+    skill_net_cls: type
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        mc = cfg.method
+        self.skill_net = self.skill_net_cls(feat_dim, mc.num_skills, units_or(mc.baseline_units, feat_dim))
+
+    def aux_losses(self, post, batch):
+        if self.finetuning:
+            return {}, {}
+        return self.pretrain_losses(post, batch)
 
     def after_update(self, updates: int) -> None:
         super().after_update(updates)
-        for mod in self.modules():
-            if isinstance(mod, RunningMoments):
-                mod.commit()
+        commit_moments(self)
+
+
+class SFSkillBaseline(SkillBaseline):
+    """APS and CIC: skills w uniform on the unit sphere (`unit_skills`), the k-NN entropy's running moments
+    (`knn_moments`, method.knn_rms) and a successor-feature critic (`use_sf_critic`), except under the
+    meta-controller (fine-tuning without regression, methods/meta.py via DIAYN)."""
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        self.knn_moments = RunningMoments() if cfg.method.knn_rms else None
+
+    def draw_skills(self, n, device):
+        return unit_skills(n, self.num_skills, device)
+
+    def make_behavior(self, default_factory):
+        if self.finetuning and not self.regress:
+            return super().make_behavior(default_factory)                   # the meta-controller
+        return use_sf_critic(default_factory(), self.num_skills, self.cfg)
