@@ -9,9 +9,10 @@ and ``envs.a1.A1Env`` (docs/contracts.md, envs/). It says once what they all sha
   uint8 buffer, e.g. the vector env's shared memory, that every frame is copied into);
 * read-only counters: ``action_repeat`` (frames per agent step), ``episode_frames``,
   ``max_episode_steps`` = episode_frames // action_repeat, ``elapsed_steps`` (agent steps this episode);
-* spaces: ``action_space`` Box(-1, 1, (A,), float32); ``observation_space`` a Dict, in this order:
-  ``image`` Box(0, 255, (3, S, S), uint8) (when the env renders), ``embodiment_id`` Box int64 shape ()
-  in [0, num_embodiments - 1], ``state`` float32 (D,) (with ``obs_state``), then the env's own extras;
+* spaces: ``action_space`` Box(-1, 1, (A,), float32); ``observation_space`` a Dict (gymnasium keeps
+  its keys sorted) of ``image`` Box(0, 255, (3, S, S), uint8) (when the env renders), ``embodiment_id``
+  Box int64 shape () in [0, num_embodiments - 1], ``state`` float32 (D,) (with ``obs_state``) and the
+  env's own extras;
 * ``info``: a fresh dict at every reset and step with ``embodiment_id``, ``embodiment_name``,
   ``embodiment_scale``, ``embodiment_params``, ``split``, then the env's own keys (robot, ...);
 * ``render()``: the last observed frame as (H, W, 3) uint8 (None before the first one);
@@ -74,7 +75,7 @@ class EmbodimentEnv(gym.Env):
     def _build_spaces(self, native_action_dim: int, image_size: Optional[int],
                       state_dim: Optional[int], **extra: gym.Space) -> None:
         """projector, action_space and observation_space (image if image_size, embodiment_id, state if
-        state_dim, then ``extra`` in the given order)."""
+        state_dim, and ``extra``)."""
         spec = self.suite
         self.projector = ActionProjector(native_action_dim, spec.action_dim)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
