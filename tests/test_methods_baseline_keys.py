@@ -20,8 +20,10 @@ EXPECTED = {
     "plan2explore": {"pretrain": (["ensemble", "reward_norm"], {"ensemble": ["ensemble"]}),
                      "finetune": ([], {})},
     "apt": {"pretrain": (["reward_norm"], {}), "finetune": ([], {})},
-    "aps": {p: (SF_SKILL, {"skill": ["skill_net"]} if p == "pretrain" else {}) for p in ("pretrain", "finetune")},
-    "cic": {p: (SF_SKILL, {"skill": ["skill_net"]} if p == "pretrain" else {}) for p in ("pretrain", "finetune")},
+    "aps": {p: (SF_SKILL, {"skill": ["skill_net"]} if p == "pretrain" else {})
+            for p in ("pretrain", "finetune")},
+    "cic": {p: (SF_SKILL, {"skill": ["skill_net"]} if p == "pretrain" else {})
+            for p in ("pretrain", "finetune")},
     "lsd": {p: (["reward_norm", "skill_net", "solved", "solved_skill"],
                 {"skill": ["skill_net"]} if p == "pretrain" else {}) for p in ("pretrain", "finetune")},
 }
