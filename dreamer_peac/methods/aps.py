@@ -62,7 +62,9 @@ class APSNet(nn.Module):
 @torch.no_grad()
 def lstsq_skill(phi: Tensor, reward: Tensor) -> Tensor:
     """w* = argmin ||phi w - r||, normalised. phi (M, K), reward (M,) -> (K,)."""
-    w = torch.linalg.lstsq(phi.float().cpu(), reward.float().cpu()[:, None]).solution.squeeze(-1)
+    # driver gelsd (SVD, minimum-norm like the default gelsy): torch 2.13's CPU gelsy returned answers that
+    # differed by up to 4.6e-7 relative between calls on the same input (11 distinct in 200); gelsd was exact.
+    w = torch.linalg.lstsq(phi.float().cpu(), reward.float().cpu()[:, None], driver="gelsd").solution.squeeze(-1)
     return (w / w.norm().clamp(min=1e-8)).to(phi.device)
 
 
