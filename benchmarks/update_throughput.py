@@ -97,8 +97,11 @@ def build_official_update(args, device) -> Callable[[], None]:
     return update
 
 
-def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int, device) -> Dict[str, List[float]]:
-    """Round-robin timing, the order rotated each round. -> {side: [ms of every timed update]}."""
+def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int, device,
+                cpu_ms: Dict[str, List[float]] = None) -> Dict[str, List[float]]:
+    """Round-robin timing, the order rotated each round. -> {side: [wall ms of every timed update]}; the
+    process CPU ms of each update (all threads; less sensitive than wall-clock to other jobs on a shared
+    machine) go into `cpu_ms` when given."""
     names = list(sides)
     times = {n: [] for n in names}
     for r in range(rounds):
@@ -106,10 +109,12 @@ def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int, de
         for n in order:
             for _ in range(reps):
                 sync(device)
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 sides[n]()
                 sync(device)
                 times[n].append((time.perf_counter() - t) * 1000)
+                if cpu_ms is not None:
+                    cpu_ms.setdefault(n, []).append((time.process_time() - c) * 1000)
         print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {times[n][-1]:.0f} ms" for n in order), flush=True)
     return times
 
@@ -168,6 +173,9 @@ def main(argv=None):
     p.add_argument("--phase", default="train", choices=["train", "pretrain", "finetune"])
     p.add_argument("--obs", default="pixels", choices=["pixels", "state"])
     p.add_argument("--compile", action="store_true")
+    p.add_argument("--nchw-batches", action="store_true",
+                   help="also time ours[fp32] with NCHW training batches (CPU fp32 makes them channels_last): "
+                        "an A/B of that layout")
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--profile", type=int, default=0, metavar="TOP",
                    help="instead of timing: profile one full update of the first precision, print TOP ops")
@@ -193,6 +201,10 @@ def main(argv=None):
             profile(agent, batch, args.profile)
             return
         sides[label] = (lambda a: (lambda: a.update(batch)))(agent)
+        if args.nchw_batches and agent.precision == "fp32" and agent.wm.channels_last and not agent.channels_last:
+            twin = build_ours(args, prec, device)
+            twin.wm.channels_last = False
+            sides[label[:-1] + ",nchw]"] = (lambda a: (lambda: a.update(batch)))(twin)
     if args.official:
         sides["official[fp32]"] = build_official_update(args, device)
     if device.type == "cuda":
@@ -202,10 +214,11 @@ def main(argv=None):
             fn()
     print(f"device={device} preset={args.preset} batch={args.batch}x{args.length} threads={torch.get_num_threads()} "
           f"method={args.method} phase={args.phase} rounds={args.rounds} reps={args.reps} (interleaved)")
-    times = interleaved(sides, args.rounds, args.reps, device)
-    print(f"{'side':<22} {'min ms':>9} {'median ms':>10} {'updates/s (min)':>16}")
+    cpu: Dict[str, List[float]] = {}
+    times = interleaved(sides, args.rounds, args.reps, device, cpu)
+    print(f"{'side':<24} {'min ms':>9} {'median ms':>10} {'updates/s (min)':>16} {'CPU ms (min)':>13}")
     for name, ts in times.items():
-        print(f"{name:<22} {min(ts):9.1f} {statistics.median(ts):10.1f} {1000 / min(ts):16.3f}")
+        print(f"{name:<24} {min(ts):9.1f} {statistics.median(ts):10.1f} {1000 / min(ts):16.3f} {min(cpu[name]):13.1f}")
     print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
     if device.type == "cuda":
         print(f"peak_cuda_memory_mb={torch.cuda.max_memory_allocated() / 2**20:.0f}")
@@ -217,6 +230,10 @@ def main(argv=None):
         for name, ts in times.items():
             if name.startswith("ours"):
                 print(f"speedup[{name}]={ref / min(ts):.2f}")
+        ref_cpu = min(cpu["official[fp32]"])
+        for name in times:
+            if name.startswith("ours"):
+                print(f"cpu_speedup[{name}]={ref_cpu / min(cpu[name]):.2f}")
 
 
 if __name__ == "__main__":
