@@ -16,9 +16,10 @@
 # Collection from pixels, same machine: one agent step (2 control steps + a software-rendered EGL frame)
 # 25.7 CPU ms with the model's shadow map, 16.9 ms with env.shadowsize=512, plus 1.9 ms acting at this
 # size (bf16; 1.3 ms fp32): about 100 frames/s per core with no updates.
-# At one update per 30 frames (benchmarks/learning.py), 100k frames = ~3200 updates: ~60 CPU minutes of
-# updates plus ~25 of env and evaluation, i.e. ~85 minutes of one idle core (one torch thread). On the
-# loaded team machine (load 6-17) a study got 0.15-0.5 of a core and took several times that.
+# The stand studies (benchmarks/learning.py STAND_SCHEDULE) train batch 8x50 every 15 frames: 100k frames =
+# ~6400 updates x ~0.57 s = ~61 CPU minutes of updates plus ~25 of env and evaluation; on the shared
+# machine (load 2.5-4.5) dreamer_walker_stand took 124 min wall (docs/results.md). peac_disc_pixels
+# keeps 16x50 every 30 frames (30k frames, 34 min).
 model:
   rssm: {deter: 128, hidden: 128, stoch: 16, classes: 16}
   encoder: {cnn_depth: 12, mlp_layers: 2, mlp_units: 128}
