@@ -52,9 +52,13 @@ class WorldModel(nn.Module):
         """(..., *obs_shape) raw -> float model input (images in [-0.5, 0.5])."""
         return preprocess_image(obs) if self.obs_key == "image" else obs.float()
 
+    def _channels_last(self, frames: int) -> bool:
+        """Whether a conv pass over this many frames runs channels_last (precision.CHANNELS_LAST_MIN_FRAMES)."""
+        return self.channels_last and frames >= CHANNELS_LAST_MIN_FRAMES
+
     def encode(self, x: Tensor) -> Tensor:
         """Preprocessed obs (N, *obs_shape) -> embedding (N, E); all B*T frames in one conv pass."""
-        if self.channels_last and x.dim() == 4 and x.shape[0] >= CHANNELS_LAST_MIN_FRAMES:
+        if x.dim() == 4 and self._channels_last(x.shape[0]):
             x = x.contiguous(memory_format=torch.channels_last)
         return self.encoder(x)
 
@@ -62,7 +66,7 @@ class WorldModel(nn.Module):
         """Posterior states of a batch: feat (B,T,F), deter, stoch, post/prior logits, obs (B,T,...)."""
         raw = batch[self.obs_key]
         B, T = raw.shape[:2]
-        if self.channels_last and raw.dim() == 5 and B * T >= CHANNELS_LAST_MIN_FRAMES:
+        if raw.dim() == 5 and self._channels_last(B * T):
             # Reorder the uint8 frames (a quarter of the bytes of floats); the float image keeps that layout,
             # so the encoder input and the reconstruction target need no further copy.
             raw = raw.flatten(0, 1).contiguous(memory_format=torch.channels_last).unflatten(0, (B, T))
@@ -88,7 +92,7 @@ class WorldModel(nn.Module):
 
     def decode(self, feat: Tensor) -> Tensor:
         """(N, F) -> reconstruction mean (N, *obs_shape); all B*T at once."""
-        out = self.decoder(feat, channels_last=self.channels_last and feat.shape[0] >= CHANNELS_LAST_MIN_FRAMES)
+        out = self.decoder(feat, channels_last=self._channels_last(feat.shape[0]))
         return out.reshape(out.shape[0], *self.obs_shape)
 
     # ---- loss ----------------------------------------------------------------------------------
@@ -104,10 +108,8 @@ class WorldModel(nn.Module):
         def head_in(name):
             return feat if name in grad_heads else feat.detach()
 
-        target = post.pop("obs").flatten(0, 1)                           # (BT, *obs)
+        target = post.pop("obs").flatten(0, 1)               # (BT, *obs), channels_last already (observe)
         recon = self.decode(head_in("decoder").flatten(0, 1))
-        if self.channels_last and target.dim() == 4 and target.shape[0] >= CHANNELS_LAST_MIN_FRAMES:
-            target = target.contiguous(memory_format=torch.channels_last)
         image_nll = unit_normal_nll(recon.float(), target, len(self.obs_shape)).mean()
         loss = m.image_scale * image_nll + m.kl_scale * kl_loss
         metrics = dict(image_nll=image_nll.detach(), kl=kl.detach().mean(), kl_loss=kl_loss.detach())
