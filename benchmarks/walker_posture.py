@@ -6,7 +6,8 @@ dm_control's walker stand reward per control step is (3 * standing + upright) / 
 standing = tolerance(torso height, bounds [1.2, inf), margin 0.6, gaussian, 0.1 at the margin) and
 upright = (1 + torso_upright) / 2, torso_upright being the cosine of the torso's tilt from vertical. A return
 plateau (e.g. ~250 per 1000 frames) therefore says which of the two terms the policy has and has not found;
-this script measures them directly on the policy's own episodes (eval mode, env seeds 4242+).
+this script measures them directly on the policy's own episodes (eval mode, env seeds 4242+, torch seed
+--seed: the world model samples its latents while acting, so unseeded runs differ).
 """
 from __future__ import annotations
 
@@ -24,31 +25,30 @@ def main(argv=None) -> int:
     p.add_argument("path", help="a snapshot or checkpoint of a walker-suite run")
     p.add_argument("--embodiment", type=int, default=None, help="embodiment id (default: the run's first eval one)")
     p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0, help="torch seed of the policy's latent samples")
     args = p.parse_args(argv)
 
     import torch
 
     from dreamer_peac.analysis.snapshot_eval import load_agent
     from dreamer_peac.driver import acting_threads
-    from dreamer_peac.evaluate import obs_to_torch
+    from dreamer_peac.evaluate import run_episode
 
     agent, cfg, suite, make_env, device, state = load_agent(args.path)
     if not cfg.env.suite.startswith("walker"):
         raise SystemExit(f"{args.path} is a {cfg.env.suite} run; this script reads a walker's torso")
     eid = args.embodiment if args.embodiment is not None else suite.resolve_ids(cfg.env.eval_embodiments)[0]
+    torch.manual_seed(args.seed)
     rows = []
-    with acting_threads(device), torch.no_grad():
+    with acting_threads(device):
         for ep in range(args.episodes):
             env = make_env(eid)
-            obs, _ = env.reset(seed=4242 + ep)
-            st, first, done, h, u, ret = None, True, False, [], [], 0.0
-            while not done:
-                batch = {k: np.asarray(v)[None] for k, v in obs.items()}
-                out, st = agent.policy(obs_to_torch(batch, np.array([first]), device), st, "eval")
-                obs, r, term, trunc, _ = env.step(out["action"][0].float().cpu().numpy())
-                h.append(float(env.physics.torso_height()))
-                u.append(float(env.physics.torso_upright()))
-                ret, first, done = ret + float(r), False, term or trunc
+            h, u = [], []
+
+            def record(e):
+                h.append(float(e.physics.torso_height()))
+                u.append(float(e.physics.torso_upright()))
+            ret = run_episode(agent, env, 4242 + ep, device, "eval", on_step=record)
             env.close()
             h, u = np.array(h), np.array(u)
             half = len(h) // 2

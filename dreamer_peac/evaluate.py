@@ -4,7 +4,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import Callable, Dict, Iterable, List, Sequence
+from typing import Callable, Dict, Iterable, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -16,7 +16,10 @@ EVAL_FIELDS = ["frame", "embodiment_id", "embodiment_name", "split", "return_mea
 
 
 @torch.no_grad()
-def run_episode(agent, env, seed: int, device: torch.device, mode: str = "eval") -> float:
+def run_episode(agent, env, seed: int, device: torch.device, mode: str = "eval",
+                on_step: Optional[Callable[[object], None]] = None) -> float:
+    """One episode of the agent's policy (`mode`) from `env.reset(seed)`; -> its return. `on_step(env)`, when
+    given, is called after every env step (to read the simulator's state, e.g. benchmarks/walker_posture.py)."""
     obs, _ = env.reset(seed=seed)
     state, total, first, done = None, 0.0, True, False
     while not done:
@@ -24,6 +27,8 @@ def run_episode(agent, env, seed: int, device: torch.device, mode: str = "eval")
         out, state = agent.policy(obs_to_torch(batch, np.array([first]), device), state, mode)
         obs, reward, terminated, truncated, _ = env.step(out["action"][0].float().cpu().numpy())
         total += float(reward)
+        if on_step is not None:
+            on_step(env)
         first, done = False, terminated or truncated
     return total
 
