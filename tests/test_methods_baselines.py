@@ -76,10 +76,21 @@ def test_knn_entropy_hand_placed_points():
     # running-mean division: mean of the six distances is 4/6
     r = knn_entropy(pts, k=2, avg=True, clip=0.0, log=False, moments=RunningMoments())
     assert torch.allclose(r, torch.tensor([0.5, 0.5, 1.0]) / (4 / 6), atol=1e-4)
-    # chunking does not change the answer
+    # above 25 rows torch.cdist's default takes the matrix-multiply form, whose self-distance is not 0
+    # in fp32; the exact difference form gives exactly 0 and the same rows for every chunk size
     g = torch.Generator().manual_seed(0)
-    x = torch.randn(50, 4, generator=g)
-    assert torch.allclose(knn_distances(x, 5, chunk=7), knn_distances(x, 5, chunk=1000))
+    x = torch.randn(300, 8, generator=g) * 2
+    full = knn_distances(x, 5, chunk=1000)
+    assert torch.equal(full[:, 0], torch.zeros(300))                      # self-distance, exactly 0
+    for chunk in (1, 7, 64, 299):
+        assert torch.equal(knn_distances(x, 5, chunk=chunk), full)
+    # the official difference form, torch.norm(a[:, None] - b[None]) (CEURL utils.py:321-324), up to
+    # the fp32 summation order of 8 squares (a few ulps of a distance of ~8)
+    ref = torch.norm(x[:, None, :] - x[None, :, :], dim=-1, p=2).topk(5, dim=1, largest=False).values
+    assert (full - ref).abs().max().item() <= 8 * torch.finfo(torch.float32).eps * ref.max().item()
+    # a target set: distances from 40 sources to 300 targets, its own first row at exactly 0
+    d = knn_distances(x[:40], 3, target=x, chunk=9)
+    assert torch.equal(d[:, 0], torch.zeros(40)) and torch.equal(d, knn_distances(x[:40], 3, target=x))
     with pytest.raises(ValueError, match="knn_k"):
         knn_distances(pts, 4)
 

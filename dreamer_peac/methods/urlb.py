@@ -20,9 +20,9 @@ knn_entropy(rep, ...)         particle-based entropy reward (CEURL utils.py:300-
                                              all d, only if rms=True, else M = 1)
                                   avg=False: r_i = max(d_ik / M - clip, 0)
                                   log=True : r_i <- log(1 + r_i)
-                              The distances are computed in row chunks, so memory is chunk x P, not P x P
-                              (the official full 40 000^2 cdist is about 6.4 GB in fp32); the result is
-                              the same.
+                              The distances are the exact difference form (knn_distances), computed in
+                              row chunks, so memory is chunk x P, not P x P (the official full 40 000^2
+                              cdist is about 6.4 GB in fp32); the result does not depend on the chunk.
 ReplayRewardHead (mixin)      for ICM and RND, whose intrinsic reward is a function of REPLAY data
                               (embeddings, pixels) that imagined states do not have: the official code
                               writes it into the batch reward and lets the reward head (on detached
@@ -155,12 +155,26 @@ def commit_moments(module: nn.Module) -> None:
 # ---- particle-based entropy ------------------------------------------------------------------------
 @torch.no_grad()
 def knn_distances(source: Tensor, k: int, target: Optional[Tensor] = None, chunk: int = 2048) -> Tensor:
-    """(P, D) source, (Q, D) target (default: source) -> (P, k) the k smallest L2 distances, ascending."""
+    """(P, D) source, (Q, D) target (default: source) -> (P, k) the k smallest L2 distances, ascending.
+
+    Each distance is sqrt(sum_d (s_d - t_d)^2) of the coordinate differences, the form of the official
+    PBE without `cdist` (CEURL DMC_image/utils.py:321-324, torch.norm(source[:, None] - target[None])).
+    It is evaluated by torch.cdist's difference kernel (compute_mode="donot_use_mm_for_euclid_dist"),
+    which forms the same differences without a (P, Q, D) intermediate, `chunk` source rows at a time
+    (memory chunk x Q). A point's distance to itself is exactly 0 and a row's distances do not depend
+    on `chunk`. Not the matrix-multiply form sqrt(|s|^2 + |t|^2 - 2 s.t), which torch.cdist takes by
+    default above 25 rows and which the official image agents reach by passing cdist=True
+    (apt_dreamer.py:28, aps.py:175, cic.py:286, choreo.py:416): it loses the small distances to
+    cancellation (a self-distance of ~2e-3 at D=8, ~2e-2 at D=200 in fp32) and its rounding depends
+    on the BLAS kernel the CPU or GPU runs."""
     target = source if target is None else target
     source, target = source.float(), target.float()
     if k > target.shape[0]:
         raise ValueError(f"knn k={k} exceeds the number of points {target.shape[0]}; lower method.knn_k")
-    out = [torch.cdist(source[i:i + chunk], target).topk(k, dim=1, largest=False, sorted=True).values
+    if chunk < 1:
+        raise ValueError(f"knn chunk={chunk} must be >= 1")
+    out = [torch.cdist(source[i:i + chunk], target, compute_mode="donot_use_mm_for_euclid_dist")
+           .topk(k, dim=1, largest=False, sorted=True).values
            for i in range(0, source.shape[0], chunk)]
     return torch.cat(out, 0)
 
