@@ -8,29 +8,46 @@ final name with os.replace (atomic on POSIX), and the folder is fsync'ed, so a c
 old file or the new one under the final name, never a partial one.
 
 A file holds the caller's state dict plus `format_version` and, for checkpoints, `checkpoint_step`.
-The state must have a `config` entry (the resolved config as a dict). Files are read with
-`torch.load(weights_only=False)`: only load checkpoints you wrote yourself.
+The state must have a `config` entry (the resolved config as a dict).
+
+Safe to share. A file holds tensors and plain containers only: dicts, lists, tuples, str, int, float,
+bool, None, bytes (numpy arrays are stored as tensors, numpy scalars as Python numbers, and RNG states
+as tensors and numbers; anything else is a TypeError when saving, naming the entry). Files are read
+with `torch.load(weights_only=True)`, whose unpickler builds nothing but those, so opening a snapshot
+from someone else cannot run code. A file that needs more (one written by dreamer-peac before format
+2, whose numpy RNG state was pickled as an ndarray, or a crafted one) is refused with
+`UnsafeFileError`, which names the objects it would have built (read statically from the pickle, not
+executed) and the flag that loads it anyway: `--trust-file` on the command line, `trust=True` here,
+or DREAMER_PEAC_TRUST_FILES=1 in the environment (what `--trust-file` sets, so that the runs and
+workers it starts inherit it). Full unpickling can run any code stored in the file: trust only files
+you wrote or whose source you trust.
 
 `load_latest()`: None when there is no checkpoint. When the newest file is unreadable and an older
 valid one exists, a loud warning names the bad file and the older one is used; when no readable
-checkpoint exists, CheckpointError names the bad path.
+checkpoint exists, CheckpointError names the bad path. A refused (unsafe) file is never skipped for an
+older one: its UnsafeFileError is raised.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import pickle
 import random
 import re
 import sys
 import tempfile
 import warnings
+from collections import OrderedDict
 from pathlib import Path
 from typing import Callable, List, Optional
 
 import numpy as np
 import torch
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: tensors and plain containers only (read with weights_only=True)
 KEEP = 2
+TRUST_ENV = "DREAMER_PEAC_TRUST_FILES"
+TRUST_FLAG = "--trust-file"
 _CKPT_RE = re.compile(r"^ckpt_(\d+)\.pt$")
 _TMP_PREFIX = ".tmp-"
 
@@ -39,8 +56,72 @@ class CheckpointError(RuntimeError):
     """A checkpoint or snapshot that is missing, unreadable or from an incompatible format."""
 
 
+class UnsafeFileError(CheckpointError):
+    """A file that only full unpickling could load (which can run code stored in it); not loaded."""
+
+
 class CheckpointWarning(UserWarning):
     """Something went wrong but an older checkpoint could be used instead."""
+
+
+def trusted_by_default() -> bool:
+    """Whether files that need full unpickling are loaded without `trust=` (DREAMER_PEAC_TRUST_FILES)."""
+    return os.environ.get(TRUST_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def set_trust_files(on: bool) -> None:
+    """Make `trust=None` mean `on` in this process and in the processes it starts (--trust-file)."""
+    if on:
+        os.environ[TRUST_ENV] = "1"
+    else:
+        os.environ.pop(TRUST_ENV, None)
+
+
+@contextlib.contextmanager
+def trusting_files():
+    """`set_trust_files(True)` for the duration of a command; the previous setting comes back after."""
+    before = os.environ.get(TRUST_ENV)
+    set_trust_files(True)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(TRUST_ENV, None)
+        else:
+            os.environ[TRUST_ENV] = before
+
+
+# ----------------------------------------------------------------------------------------------
+# What a file may hold
+# ----------------------------------------------------------------------------------------------
+_SCALARS = (str, int, float, bool, bytes, type(None))
+
+
+def plain(obj, where: str = "state"):
+    """`obj` as tensors and plain containers (see the module docstring); TypeError names what is not."""
+    t = type(obj)
+    if t in _SCALARS or t is torch.Tensor or t is torch.nn.Parameter:
+        return obj
+    if t in (dict, OrderedDict):
+        out = t()
+        for k, v in obj.items():
+            if type(k) not in (str, int):
+                raise TypeError(f"{where} has a key {k!r} of type {type(k).__name__}; keys must be str or int")
+            out[k] = plain(v, f"{where}[{k!r}]")
+        return out
+    if t in (list, tuple):
+        return t(plain(v, f"{where}[{i}]") for i, v in enumerate(obj))
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            raise TypeError(f"{where} is a numpy array of Python objects; a checkpoint holds numbers only")
+        return torch.from_numpy(np.array(obj))   # a copy: the saved tensor owns its memory
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if torch.is_tensor(obj):   # a tensor subclass: store the plain tensor
+        return obj.as_subclass(torch.Tensor)
+    raise TypeError(f"{where} is a {t.__module__}.{t.__qualname__}; snapshots and checkpoints hold tensors "
+                    f"and plain containers only (dict, list, tuple, str, int, float, bool, None), so that "
+                    f"loading one cannot run code")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -74,9 +155,37 @@ def atomic_torch_save(obj, path) -> None:
     _fsync_dir(path.parent)
 
 
-def _read(path: Path) -> dict:
+def _unsafe_globals(path: Path) -> List[str]:
+    """The Python objects a file's pickle would build beyond what weights_only allows (static read)."""
     try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
+        return sorted(torch.serialization.get_unsafe_globals_in_checkpoint(str(path)))
+    except Exception:  # noqa: BLE001 - not a zip checkpoint, or cut short: the caller says unreadable
+        return []
+
+
+def _read(path: Path, trust: Optional[bool] = None) -> dict:
+    """Load a file with weights_only=True; see the module docstring for `trust`."""
+    trust = trusted_by_default() if trust is None else bool(trust)
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        unsafe = _unsafe_globals(path)
+        if not unsafe:   # weights_only's error on a file that is simply not a valid pickle
+            raise CheckpointError(f"cannot read {path}: {type(exc).__name__}: {exc}") from None
+        if not trust:
+            shown = ", ".join(unsafe[:6]) + (f" and {len(unsafe) - 6} more" if len(unsafe) > 6 else "")
+            raise UnsafeFileError(
+                f"{path} was not loaded: it holds Python objects beyond tensors and plain containers "
+                f"({shown}), and unpickling them can run code stored in the file. Files written by this "
+                f"version of dreamer-peac hold none; those written before format {FORMAT_VERSION} pickled "
+                f"numpy RNG states. If you wrote the file yourself or trust its source, pass {TRUST_FLAG} "
+                f"(or set {TRUST_ENV}=1; trust=True in Python) to load it with full unpickling.") from None
+        warnings.warn(f"{path}: loading with full unpickling ({TRUST_FLAG}); it holds {', '.join(unsafe)}",
+                      CheckpointWarning, stacklevel=3)
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as exc2:
+            raise CheckpointError(f"cannot read {path}: {type(exc2).__name__}: {exc2}") from exc2
     except Exception as exc:
         raise CheckpointError(f"cannot read {path}: {type(exc).__name__}: {exc}") from exc
     if not isinstance(data, dict) or "format_version" not in data:
@@ -95,7 +204,7 @@ def _payload(state: dict, **meta) -> dict:
     clash = [k for k in ("format_version", *meta) if k in state]
     if clash:
         raise ValueError(f"state may not use the reserved keys {clash}")
-    return {**state, "format_version": FORMAT_VERSION, **meta}
+    return plain({**state, "format_version": FORMAT_VERSION, **meta})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -104,8 +213,9 @@ def _payload(state: dict, **meta) -> dict:
 class Checkpointer:
     """Resume checkpoints in `run_dir/checkpoints` (latest two) and snapshots in `run_dir/snapshots`."""
 
-    def __init__(self, run_dir, log: Optional[Callable[[str], None]] = None):
+    def __init__(self, run_dir, log: Optional[Callable[[str], None]] = None, trust: Optional[bool] = None):
         self.run_dir = Path(run_dir)
+        self.trust = trust   # None: trusted_by_default() at load time
         self.dir = self.run_dir / "checkpoints"
         self.snapshot_dir = self.run_dir / "snapshots"
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -135,15 +245,18 @@ class Checkpointer:
             p.unlink()
         return path
 
-    def load_latest(self) -> Optional[dict]:
+    def load_latest(self, trust: Optional[bool] = None) -> Optional[dict]:
         """The newest readable checkpoint (None if there is none); see the module docstring."""
         paths = self.paths()
         if not paths:
             return None
+        trust = self.trust if trust is None else trust
         errors = []
         for p in reversed(paths):
             try:
-                data = _read(p)
+                data = _read(p, trust)
+            except UnsafeFileError:
+                raise
             except CheckpointError as exc:
                 errors.append(exc)
                 continue
@@ -162,9 +275,8 @@ class Checkpointer:
         atomic_torch_save(_payload(state, snapshot_frame=int(frame)), path)
         return path
 
-    @staticmethod
-    def load_snapshot(path) -> dict:
-        return load_snapshot(path)
+    def load_snapshot(self, path, trust: Optional[bool] = None) -> dict:
+        return load_snapshot(path, self.trust if trust is None else trust)
 
     def snapshots(self) -> List[Path]:
         """Snapshot files, by frame."""
@@ -178,8 +290,9 @@ def _step_of(path: Path) -> int:
     return int(_CKPT_RE.match(path.name).group(1))
 
 
-def load_snapshot(path) -> dict:
-    """Read a snapshot (or checkpoint) file; CheckpointError lists the snapshots near a missing path."""
+def load_snapshot(path, trust: Optional[bool] = None) -> dict:
+    """Read a snapshot (or checkpoint) file; CheckpointError lists the snapshots near a missing path.
+    `trust`: see the module docstring (None: trusted_by_default())."""
     path = Path(path)
     if not path.is_file():
         near = []
@@ -188,16 +301,18 @@ def load_snapshot(path) -> dict:
                 near += sorted(str(p) for p in folder.glob("*.pt"))
         hint = ("snapshots nearby: " + ", ".join(sorted(set(near)))) if near else "no snapshots nearby"
         raise CheckpointError(f"no snapshot file at {path}; {hint}")
-    return _read(path)
+    return _read(path, trust)
 
 
 # ----------------------------------------------------------------------------------------------
 # RNG
 # ----------------------------------------------------------------------------------------------
 def capture_rng() -> dict:
-    """States of Python's random, numpy's global RNG, torch CPU and (if available) every CUDA device."""
-    state = {"python": random.getstate(), "numpy": np.random.get_state(),
-             "torch": torch.get_rng_state()}
+    """States of Python's random, numpy's global RNG, torch CPU and (if available) every CUDA device,
+    as tensors and plain containers (numpy's MT19937 key as an int64 tensor)."""
+    np_state = np.random.get_state(legacy=False)
+    np_state["state"] = dict(np_state["state"], key=torch.from_numpy(np_state["state"]["key"].astype(np.int64)))
+    state = {"python": random.getstate(), "numpy": np_state, "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -206,7 +321,12 @@ def capture_rng() -> dict:
 def restore_rng(state: dict) -> None:
     """Restore what `capture_rng` returned (CUDA states only where CUDA is available)."""
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    np_state = state["numpy"]
+    if isinstance(np_state, dict):   # format 2; format 1 files hold numpy's legacy tuple
+        key = np_state["state"]["key"]
+        key = key.numpy() if torch.is_tensor(key) else np.asarray(key)
+        np_state = dict(np_state, state=dict(np_state["state"], key=key.astype(np.uint32)))
+    np.random.set_state(np_state)
     torch.set_rng_state(state["torch"])
     cuda = state.get("cuda")
     if cuda is not None and torch.cuda.is_available():

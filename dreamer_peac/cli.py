@@ -12,6 +12,7 @@ from typing import List, Optional, Sequence
 from .config import ConfigError
 from .phases import PHASE_DEFAULTS, finetune_base, pick, resolve_snapshot_path
 
+TRUST_FLAG = "--trust-file"   # checkpoint.TRUST_FLAG (not imported here: it pulls in torch)
 ALIASES = {"suite": "env.suite", "task": "env.task", "embodiments": "env.embodiments", "frames": "train.frames"}
 
 
@@ -82,7 +83,7 @@ def cmd_eval(args) -> int:
     from .analysis.snapshot_eval import eval_snapshot
 
     eval_snapshot(resolve_snapshot_path(args.snapshot), embodiments=args.embodiments, episodes=args.episodes,
-                  out_dir=args.out, task=args.task)
+                  out_dir=args.out, task=args.task, device=args.device, precision=args.precision)
     return 0
 
 
@@ -90,17 +91,18 @@ def cmd_tsne(args) -> int:
     from .analysis.snapshot_eval import tsne_snapshot
 
     picked, rest = pick(args.overrides, ["snapshot", "embodiments", "episodes", "out", "deter_only",
-                                           "max_steps", "perplexity"])
+                                           "max_steps", "perplexity", "device", "precision"])
     if rest:
         raise ConfigError(f"tsne takes snapshot=, embodiments=, episodes=, out=, deter_only=, max_steps=, "
-                          f"perplexity=; got {rest}")
+                          f"perplexity=, device=, precision=; got {rest}")
     if "snapshot" not in picked:
         raise ConfigError("tsne needs snapshot=PATH")
     tsne_snapshot(resolve_snapshot_path(picked["snapshot"]), embodiments=picked.get("embodiments", "unseen"),
                   episodes=int(picked.get("episodes", 2)), out_dir=picked.get("out"),
                   deter_only=picked.get("deter_only", "false").lower() in ("1", "true", "yes"),
                   max_steps=int(picked["max_steps"]) if "max_steps" in picked else None,
-                  perplexity=float(picked.get("perplexity", 30)))
+                  perplexity=float(picked.get("perplexity", 30)),
+                  device=picked.get("device", "auto"), precision=picked.get("precision", "auto"))
     return 0
 
 
@@ -124,6 +126,13 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def add_trust_flag(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(TRUST_FLAG, dest="trust_file", action="store_true",
+                    help="also load snapshot / checkpoint files that hold more than tensors and plain data "
+                         "(e.g. written by an older dreamer-peac) with full unpickling, WHICH CAN RUN CODE "
+                         "STORED IN THE FILE: only for files you wrote or whose source you trust")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dreamer-peac", description="Cross-embodiment unsupervised RL (PEAC) on a "
                                 "DreamerV2 world model. Config overrides are key=value words.")
@@ -134,10 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(phase, help=text)
         sp.add_argument("overrides", nargs="*", help="key=value config overrides")
         sp.add_argument("--resume", metavar="RUN_DIR", help="resume this run folder")
+        add_trust_flag(sp)
     sp = sub.add_parser("protocol", help="pretrain per seed, then fine-tune every task (seeds=0,1,2; "
                                          "tasks=a,b; finetune.KEY=VALUE for the fine-tuning runs only)")
     sp.add_argument("overrides", nargs="*")
     sp.add_argument("--root", default="runs/protocol", help="folder for the grid's runs")
+    add_trust_flag(sp)
     sp = sub.add_parser("sweep", help="the grid methods x suites x seeds (then every task) on Ray, then the "
                                       "report (methods=a,b suites=x,y seeds=0,1,2; tasks=, finetune.KEY=VALUE "
                                       "and config overrides as for protocol)")
@@ -154,14 +165,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--dry-run", action="store_true", help="print the graph (runs, dependencies, resources)")
     sp.add_argument("--no-report", action="store_true", help="skip the report at the end")
     sp.add_argument("--reps", type=int, default=2000, help="bootstrap replicates of the report's intervals")
+    add_trust_flag(sp)
     sp = sub.add_parser("eval", help="evaluate a snapshot or checkpoint on chosen embodiments")
     sp.add_argument("--snapshot", required=True)
     sp.add_argument("--embodiments", default="all", help="train | unseen | all | ids like 0,3")
     sp.add_argument("--episodes", type=int, default=5)
     sp.add_argument("--task", default=None, help="task to score (default: the run's task)")
     sp.add_argument("--out", default=None, help="output folder (default: beside the snapshot)")
-    sp = sub.add_parser("tsne", help="t-SNE of latent states (snapshot=PATH embodiments=unseen episodes=K)")
+    sp.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
+                    help="where to run (default auto; the snapshot's own train.device is not used)")
+    sp.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16", "fp16"),
+                    help="autocast precision (default auto; the snapshot's own train.precision is not used)")
+    add_trust_flag(sp)
+    sp = sub.add_parser("tsne", help="t-SNE of latent states (snapshot=PATH embodiments=unseen episodes=K; "
+                                     "device= and precision= default to auto)")
     sp.add_argument("overrides", nargs="*")
+    add_trust_flag(sp)
     sub.add_parser("report", help="tables, rliable aggregates and curves from fine-tuning runs",
                    add_help=False)
     sp = sub.add_parser("env-demo", help="write a strip of frames from every embodiment")
@@ -187,6 +206,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "sweep": lambda: cmd_sweep(args),
                 "eval": lambda: cmd_eval(args), "tsne": lambda: cmd_tsne(args),
                 "env-demo": lambda: cmd_env_demo(args), "demo": lambda: cmd_demo(args)}
+    if getattr(args, "trust_file", False):
+        from .checkpoint import trusting_files
+
+        with trusting_files():   # in the environment, so the runs and workers this command starts inherit it
+            return _guard(handlers[args.command])
     return _guard(handlers[args.command])
 
 

@@ -63,6 +63,10 @@ def finetune_base(overrides: Sequence[str], resuming: bool) -> Tuple[Optional[Co
     snap = load_snapshot(path)
     base = config_from_dict(snap["config"])
     base.run_dir = ""
+    # where and in which precision to train is the reader's choice (a GPU fp16 snapshot fine-tunes on a
+    # CPU): the defaults here, then the user's train.device= / train.precision= overrides
+    defaults = Config().train
+    base.train.device, base.train.precision = defaults.device, defaults.precision
     # the overrides must not name another method: a snapshot holds one method's modules
     probe = load_config(overrides, base=base)
     if probe.method.name != base.method.name:

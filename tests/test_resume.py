@@ -41,7 +41,7 @@ def test_resume_after_sigkill(tmp_path):
         proc.wait()
     assert len(checkpoints(run)) <= 2  # the last two are kept
     latest = checkpoints(run)[-1]
-    state = torch.load(latest, map_location="cpu", weights_only=False)
+    state = torch.load(latest, map_location="cpu", weights_only=True)
     frames = state["counters"]["frames"]
     assert frames < 1500
 
@@ -52,7 +52,7 @@ def test_resume_after_sigkill(tmp_path):
     assert m, text
     resumed_frames, replay_steps = int(m.group(1)), int(m.group(2))
     assert resumed_frames >= frames  # the checkpoint we read, or one written just before the kill
-    final = torch.load(checkpoints(run)[-1], map_location="cpu", weights_only=False)
+    final = torch.load(checkpoints(run)[-1], map_location="cpu", weights_only=True)
     assert final["counters"]["frames"] >= 1500
     # the replay size after resume is the checkpoint's, not what was on disk at the kill
     if resumed_frames == frames:

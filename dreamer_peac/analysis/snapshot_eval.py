@@ -1,4 +1,7 @@
-"""`eval` and `tsne`: load a snapshot (or a checkpoint) and run its policy on chosen embodiments."""
+"""`eval` and `tsne`: load a snapshot (or a checkpoint) and run its policy on chosen embodiments.
+
+The device and the precision are the reader's (`device=` / `precision=`, default auto), never the
+snapshot's own `train.device` / `train.precision`: a snapshot trained on a GPU in fp16 opens on a CPU."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,18 +10,29 @@ from typing import Optional
 from ..config import ConfigError, config_from_dict
 
 
-def load_agent(path: str, task: Optional[str] = None):
-    """-> (agent, cfg, suite, make_env, device, state) for a snapshot or checkpoint file."""
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+
+
+def load_agent(path: str, task: Optional[str] = None, device: str = "auto", precision: str = "auto",
+               trust: Optional[bool] = None):
+    """-> (agent, cfg, suite, make_env, device, state) for a snapshot or checkpoint file, on the given
+    device and precision (not the file's). `trust`: checkpoint.load_snapshot's (None: the environment's)."""
     import envs
 
     from ..agent import Agent
     from ..checkpoint import load_snapshot
     from ..trainer import env_factory, observation_spec, resolve_device
 
-    state = load_snapshot(path)
+    if device not in DEVICES:
+        raise ConfigError(f"device={device!r} is not one of {'|'.join(DEVICES)}")
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision={precision!r} is not one of {'|'.join(PRECISIONS)}")
+    state = load_snapshot(path, trust)
     if "agent" not in state or "config" not in state:
         raise ConfigError(f"{path} holds no agent state and config; is it a snapshot or checkpoint?")
     cfg = config_from_dict(state["config"])
+    cfg.train.device, cfg.train.precision = device, precision   # the reader's, not the writer's
     if task is not None:
         cfg.env.task = task
     suite = envs.get_suite(cfg.env.suite)
@@ -34,7 +48,8 @@ def load_agent(path: str, task: Optional[str] = None):
     return agent, cfg, suite, make_env, device, state
 
 
-def _open(path: str, embodiments: str, episodes: int, task: Optional[str] = None):
+def _open(path: str, embodiments: str, episodes: int, task: Optional[str] = None, device: str = "auto",
+          precision: str = "auto", trust: Optional[bool] = None):
     """Check the episode count, pick the render backend, load the agent and resolve the embodiments:
     -> load_agent's tuple + the embodiment ids."""
     from envs.rendering import ensure_backend
@@ -42,15 +57,17 @@ def _open(path: str, embodiments: str, episodes: int, task: Optional[str] = None
     if episodes <= 0:
         raise ConfigError(f"episodes must be > 0, got {episodes}")
     ensure_backend(log=print)
-    loaded = load_agent(path, task)
+    loaded = load_agent(path, task, device, precision, trust)
     return loaded + (loaded[2].resolve_ids(embodiments),)
 
 
 def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_dir: Optional[str] = None,
-                  task: Optional[str] = None) -> Path:
+                  task: Optional[str] = None, device: str = "auto", precision: str = "auto",
+                  trust: Optional[bool] = None) -> Path:
     from ..evaluate import append_records, evaluate
 
-    agent, cfg, suite, make_env, device, state, ids = _open(path, embodiments, episodes, task)
+    agent, cfg, suite, make_env, device, state, ids = _open(path, embodiments, episodes, task, device, precision,
+                                                            trust)
     out = Path(out_dir) if out_dir else Path(path).parent.parent / f"eval-{Path(path).stem}"
     out.mkdir(parents=True, exist_ok=True)
     for name in ("eval.jsonl", "eval.csv"):
@@ -66,10 +83,12 @@ def eval_snapshot(path: str, embodiments: str = "all", episodes: int = 5, out_di
 
 
 def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out_dir: Optional[str] = None,
-                  deter_only: bool = False, max_steps: Optional[int] = None, perplexity: float = 30.0) -> dict:
+                  deter_only: bool = False, max_steps: Optional[int] = None, perplexity: float = 30.0,
+                  device: str = "auto", precision: str = "auto", trust: Optional[bool] = None) -> dict:
     from .tsne import collect_features, tsne_from_features
 
-    agent, cfg, suite, make_env, device, state, ids = _open(path, embodiments, episodes)
+    agent, cfg, suite, make_env, device, state, ids = _open(path, embodiments, episodes, device=device,
+                                                            precision=precision, trust=trust)
     out = Path(out_dir) if out_dir else Path(path).parent.parent / f"tsne-{Path(path).stem}-{embodiments}"
     from ..driver import acting_threads
 
