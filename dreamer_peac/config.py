@@ -62,6 +62,8 @@ class EncoderConfig:
 class DecoderConfig:
     cnn_depth: int = 48
     cnn_kernels: List[int] = field(default_factory=lambda: [5, 5, 6, 6])
+    out_act: str = "elu"      # after the last transposed conv: "elu" (official: its Decoder appends the
+                              # activation to the last layer too, CEURL dreamer_utils.py:451-456) or "linear"
     mlp_layers: int = 4       # state-vector decoder
     mlp_units: int = 400
 
@@ -321,6 +323,7 @@ def validate(cfg: Config) -> None:
         "train.precision": ("auto", "fp32", "bf16", "fp16"),
         "train.seed_actions": ("auto", "random", "policy"),
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
+        "model.decoder.out_act": ("elu", "linear"),
         "method.diayn_finetune": ("auto", "regress", "meta"),
         "protocol.variant": ("official", "symmetric"),
     }

@@ -39,7 +39,8 @@ class WorldModel(nn.Module):
         self.rssm = RSSM(self.encoder.out_dim, act_dim, r.deter, r.hidden, r.stoch, r.classes)
         self.feat_dim = self.rssm.feat_dim
         if self.obs_key == "image":
-            self.decoder = ConvDecoder(self.feat_dim, m.decoder.cnn_depth, m.decoder.cnn_kernels, obs_shape[0])
+            self.decoder = ConvDecoder(self.feat_dim, m.decoder.cnn_depth, m.decoder.cnn_kernels, obs_shape[0],
+                                       m.decoder.out_act)
         else:
             self.decoder = MLPDecoder(self.feat_dim, int(np.prod(obs_shape)), m.decoder.mlp_layers,
                                       m.decoder.mlp_units)

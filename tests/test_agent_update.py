@@ -214,7 +214,7 @@ def test_fp32_channels_last_batches_same_function():
         r = wm.decode(feat)
         (e.square().mean() + r.square().mean()).backward()
         outs[flag] = (e.detach(), wm.encoder.net[0].weight.grad.clone(), r.detach(),
-                      wm.decoder.net[-1].weight.grad.clone())
+                      wm.decoder.net[6].weight.grad.clone())              # the last transposed conv
     hook.remove()
     assert seen == [True, False]
     torch.testing.assert_close(outs[True][0], outs[False][0], rtol=1e-4, atol=1e-5)

@@ -303,3 +303,29 @@ def test_critic_target_carries_the_entropy_bonus_as_the_official_side_effect(on,
         assert (diff[1:].abs() > 0).all() and torch.allclose(diff[1:].mean(), eta * metrics["actor_entropy"], rtol=0.2)
     else:
         assert torch.equal(diff, torch.zeros_like(diff))
+
+
+# ---- issue 18, section 3: the last official details of the Dreamer path --------------------------------
+def image_wm(*extra):
+    from dreamer_peac.world_model import WorldModel
+    torch.manual_seed(0)
+    c = load_config(["preset=small", "phase=train", "train.precision=fp32", *extra])
+    return WorldModel(c, {"image": ((3, 64, 64), np.uint8)}, ACT)
+
+
+def test_decoder_output_elu_is_the_official_default():
+    """CEURL agent/dreamer_utils.py:451-456: the Decoder appends its activation after every transposed conv,
+    the last one included, so the pixel mean is ELU(.) >= -1. model.decoder.out_act=linear: DreamerV2's."""
+    off, lin = image_wm(), image_wm("model.decoder.out_act=linear")
+    assert isinstance(off.decoder.net[-1], torch.nn.ELU)
+    assert isinstance(lin.decoder.net[-1], torch.nn.ConvTranspose2d)
+    lin.decoder.load_state_dict(off.decoder.state_dict())            # same weights, only the last act differs
+    with torch.no_grad():
+        for wm in (off, lin):
+            wm.decoder.net[-2 if wm is off else -1].bias.fill_(-3.0)  # push the raw output below -1
+        feat = torch.randn(4, off.feat_dim)
+        a, b = off.decode(feat), lin.decode(feat)
+    assert a.min() >= -1.0 and b.min() < -1.0
+    assert torch.allclose(a, torch.nn.functional.elu(b), atol=1e-6)
+    with pytest.raises(Exception, match="out_act"):
+        image_wm("model.decoder.out_act=relu")
