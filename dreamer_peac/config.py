@@ -185,8 +185,9 @@ class TrainConfig:
     frames: int = 2_000_010          # env frames (agent steps x action repeat)
     seed_frames: int = 4000          # frames before learning starts (no updates)
     seed_actions: str = "auto"       # actions during the seed frames: "random" (uniform in [-1, 1]) or
-                                     # "policy"; auto = the pre-trained policy when fine-tuning (official
-                                     # dreamer_finetune.py: agent.act throughout), random otherwise
+                                     # "policy"; auto = the agent's own policy outside pre-training (official
+                                     # dreamer_finetune.py: agent.act throughout, the pre-trained agent when
+                                     # fine-tuning, the fresh one in phase=train), random in pre-training
     train_every: int = 10            # frames between updates (5 agent steps)
     batch_size: int = 50
     batch_length: int = 50

@@ -343,11 +343,14 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
 def seed_action_mode(cfg: Config) -> str:
     """The policy mode during the seed frames (no updates yet): "explore" (the agent's own policy) when
-    train.seed_actions=policy, or auto while fine-tuning (official dreamer_finetune.py acts with the
-    pre-trained agent throughout and only holds back updates); "random" (uniform in [-1, 1]) otherwise."""
+    train.seed_actions=policy, or auto outside pre-training: official dreamer_finetune.py acts with
+    agent.act from step 0 and only holds back updates (:384-396), with the pre-trained agent when
+    fine-tuning and with the freshly initialised one when it runs without a snapshot (phase=train,
+    :126-129). "random" (uniform in [-1, 1]) under seed_actions=random, or auto in pre-training
+    (dreamer_pretrain.py:241-242)."""
     choice = cfg.train.seed_actions
     if choice == "auto":
-        choice = "policy" if cfg.phase == "finetune" else "random"
+        choice = "random" if cfg.phase == "pretrain" else "policy"
     return "explore" if choice == "policy" else "random"
 
 

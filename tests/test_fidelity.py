@@ -81,9 +81,16 @@ def test_peac_lbs_recomputes_context_at_every_imagined_step():
 def test_finetune_seed_phase_acts_with_the_pretrained_policy():
     """Official dreamer_finetune.py:384-391: agent.act during the seed frames; only updates wait."""
     assert seed_action_mode(cfg("peac_lbs", "finetune")) == "explore"
-    assert seed_action_mode(cfg("dreamer", "train")) == "random"
     assert seed_action_mode(cfg("peac_lbs", "pretrain")) == "random"
     assert seed_action_mode(cfg("peac_lbs", "finetune", "train.seed_actions=random")) == "random"
+
+
+def test_train_from_scratch_acts_with_the_fresh_actor_in_the_seed_frames():
+    """Issue 18: official dreamer_finetune.py without a snapshot (snapshot_ts=0, :126-129) is the from-scratch
+    run, and it acts with agent.act from step 0 (:384-391): the freshly initialised actor, not uniform noise."""
+    assert seed_action_mode(cfg("dreamer", "train")) == "explore"
+    assert seed_action_mode(cfg("dreamer", "train", "train.seed_actions=random")) == "random"
+    assert seed_action_mode(cfg("lbs", "pretrain", "train.seed_actions=policy")) == "explore"
 
 
 # ---- 2. actor distribution -------------------------------------------------------------------------
