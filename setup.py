@@ -10,10 +10,13 @@ from pathlib import Path
 from setuptools import find_packages, setup
 
 HERE = Path(__file__).resolve().parent
-# dreamer_peac.configs and one package per subfolder (method/, preset/, suite/, ...): data only
+# dreamer_peac.configs and one package per folder below it (method/, preset/, suite/, ddpg/preset/, ...):
+# data only
 CONFIG_PACKAGES = {"dreamer_peac.configs": "configs"}
-CONFIG_PACKAGES.update({f"dreamer_peac.configs.{d.name}": f"configs/{d.name}"
-                        for d in sorted((HERE / "configs").iterdir()) if d.is_dir() and not d.name.startswith(".")})
+CONFIG_PACKAGES.update({"dreamer_peac.configs." + ".".join(d.relative_to(HERE / "configs").parts):
+                        d.relative_to(HERE).as_posix()
+                        for d in sorted((HERE / "configs").rglob("*")) if d.is_dir()
+                        and not any(part.startswith(".") for part in d.relative_to(HERE).parts)})
 
 setup(
     packages=find_packages(include=["dreamer_peac*", "envs*"]) + list(CONFIG_PACKAGES),

@@ -194,6 +194,8 @@ class TrainConfig:
     replay_capacity: int = 2_000_000  # frames; the oldest episodes are evicted
     prefetch: int = 2
     eval_every: int = 10_000         # frames; 0 disables periodic evaluation
+    eval_at_start: bool = False      # also evaluate at frame 0, before any update (the zero-shot policy;
+                                     # the official state-based finetune.py evaluates at steps 0, 10k, ...)
     eval_episodes: int = 5
     log_every: int = 5000
     checkpoint_minutes: float = 10.0
@@ -204,6 +206,26 @@ class TrainConfig:
     threads: int = 0                 # torch CPU threads; 0 keeps torch's default
     async_collect: bool = False      # the vector-env workers step and render while the learner updates
                                      # (needs env.parallel=true); same update/frame ratio (dreamer_peac/driver.py)
+
+
+@dataclass
+class DDPGConfig:
+    """The state-based DDPG backbone (backbone=ddpg). Defaults: CEURL DMC_state configs/agent/ddpg.yaml
+    and pretrain.yaml (state-ddpg-facts.md section 1); the schedule lives in configs/ddpg/backbone.yaml."""
+    hidden: int = 1024               # actor / critic trunk and hidden width (the state actor's feature_dim
+                                     # is overridden by hidden_dim, ddpg.py:38)
+    lr: float = 1e-4                 # Adam, actor and critic (ddpg.yaml:9)
+    critic_tau: float = 0.01         # Polyak rate of the critic target (ddpg.yaml:10)
+    stddev: float = 0.2              # constant exploration / smoothing std (ddpg.yaml:17)
+    stddev_clip: float = 0.3         # clip of the target-policy and actor-loss noise (ddpg.yaml:18)
+    nstep: int = 3                   # n-step returns (ddpg.yaml:20)
+    discount: float = 0.99           # pretrain.yaml:13
+    shards: int = 4                  # episodes split by index % shards, each batch from one shard in turn
+                                     # (the official 4 replay loader workers, replay_buffer.py:140-142);
+                                     # 1 = every batch mixes all episodes
+    init_critic: bool = True         # fine-tuning copies the critic trunk (ddpg.yaml:21, ddpg.py:199-204)
+    history: int = 10                # PEAC: (obs, action) pairs of history before o_t (peac.yaml his_o_a)
+    context_hidden: int = 0          # PEAC GRU width; 0 = hidden (peac.py:12-31)
 
 
 @dataclass
@@ -226,6 +248,8 @@ class ProtocolConfig:
 @dataclass
 class Config:
     phase: str = "train"             # train (extrinsic reward) | pretrain (reward-free) | finetune
+    backbone: str = "dreamer"        # dreamer (DreamerV2 from pixels) | ddpg (state-based DDPG); see
+                                     # dreamer_peac/backbones.py
     preset: str = "paper"            # model size preset: paper | small
     run_dir: str = ""                # default: runs/<phase>-<method>-<suite>-<task>-s<seed>
     seed: int = 0
@@ -236,6 +260,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
 
 
 # Keys that change the shape of a model or the meaning of the stored data. On resume they may not
@@ -245,7 +270,8 @@ SHAPE_KEYS = (
     "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
     "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant",
     "method.baseline_units", "method.rnd_rep_dim", "method.p2e_models", "method.choreo_code_dim",
-    "env.suite", "env.image_size", "env.obs_state", "phase",
+    "env.suite", "env.image_size", "env.obs_state", "phase", "backbone", "ddpg.hidden", "ddpg.history",
+    "ddpg.context_hidden", "ddpg.nstep",
 )
 
 
@@ -293,14 +319,25 @@ def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Co
     kv = dict(o.split("=", 1) for o in overrides)
     preset = kv.pop("preset", None)
     method = kv.pop("method", None) or kv.get("method.name")
+    backbone = kv.get("backbone") or (base.backbone if base is not None else "dreamer")
+    if backbone not in ("dreamer", "ddpg"):
+        raise ConfigError(f"backbone={backbone!r} is not one of ['dreamer', 'ddpg']")
+    # a backbone other than the Dreamer keeps its presets under configs/<backbone>/: backbone.yaml (its
+    # schedule), preset/<name>.yaml (sizes), method/<name>.yaml (a method's settings on that backbone)
+    sub = "" if backbone == "dreamer" else f"{backbone}/"
     layers = []
+    if sub and base is None:
+        layers.append((sub.rstrip("/"), "backbone"))
     if preset is not None or base is None:
-        layers.append(("preset", preset or "paper"))
+        layers.append((sub + "preset", preset or "paper"))
     suite = kv.get("env.suite")
     if suite is not None and (CONFIG_DIR / "suite" / f"{suite}.yaml").exists():
         layers.append(("suite", suite))  # suite defaults (robosuite: its own horizon and action repeat)
     if method is not None:
-        layers.append(("method", method))
+        if not sub or (CONFIG_DIR / sub / "method" / f"{method}.yaml").exists():
+            layers.append((sub + "method", method))
+        else:
+            kv["method.name"] = method
     for kind, name in layers:
         path = preset_path(kind, name)
         data = _wrap(lambda: OmegaConf.load(path), f"preset file {path}")
@@ -327,6 +364,7 @@ def validate(cfg: Config) -> None:
         "model.decoder.out_act": ("elu", "linear"),
         "method.diayn_finetune": ("auto", "regress", "meta"),
         "protocol.variant": ("official", "symmetric"),
+        "backbone": ("dreamer", "ddpg"),
     }
     for key, allowed in choices.items():
         value = get_key(cfg, key)
@@ -337,6 +375,14 @@ def validate(cfg: Config) -> None:
     for key in positive:
         if get_key(cfg, key) <= 0:
             raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
+    if cfg.backbone == "ddpg":
+        if cfg.model.obs != "state":
+            raise ConfigError("backbone=ddpg learns from the state vector: model.obs must be 'state'")
+        for key in ("ddpg.hidden", "ddpg.nstep", "ddpg.shards"):
+            if get_key(cfg, key) <= 0:
+                raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
+        if get_key(cfg, "ddpg.history") < 0:
+            raise ConfigError(f"ddpg.history must be >= 0, got {cfg.ddpg.history}")
     if cfg.phase == "finetune" and not cfg.snapshot:
         raise ConfigError("phase=finetune needs snapshot=PATH (a pre-training snapshot)")
 

@@ -12,7 +12,7 @@ import torch
 from .driver import acting_threads, episode_seed, obs_to_torch
 
 EVAL_FIELDS = ["frame", "embodiment_id", "embodiment_name", "split", "return_mean", "return_std",
-               "episodes", "returns", "method", "suite", "task", "seed", "phase"]
+               "episodes", "returns", "method", "suite", "task", "seed", "phase", "backbone"]
 
 
 @torch.no_grad()

@@ -3,6 +3,7 @@
     <root>/<method>-<suite>/s<seed>/pretrain          reward-free pre-training run
                                                       (<method>-<suite>-symmetric under protocol.variant=symmetric)
     <root>/<method>-<suite>/s<seed>/finetune-<task>   fine-tuning runs (eval.jsonl / eval.csv)
+    (<method> is ddpg-<method> on the DDPG backbone: dreamer_peac/rundir.py run_tag)
 
 Every stage is an ordinary resumable run, so running the same protocol command again after a crash
 continues where it stopped; finished runs are skipped without building anything (`is_finished`).
@@ -75,15 +76,18 @@ def plan_protocol(overrides: Sequence[str], seeds: Sequence[int], tasks: Optiona
     # the fine-tuning words must make a valid config too (the snapshot's config is the base later)
     load_config(PHASE_DEFAULTS["finetune"] + overrides + ["snapshot=x", f"env.task={tasks[0]}",
                                                           *finetune_overrides])
-    grid = grid_dir(Path(root), probe.method.name, probe.env.suite, probe.protocol.variant)
+    from .rundir import run_tag
+
+    tag = run_tag(probe.backbone, probe.method.name)   # ddpg-peac on the DDPG backbone
+    grid = grid_dir(Path(root), tag, probe.env.suite, probe.protocol.variant)
     stages = []
     for seed in seeds:
         pre_dir = grid / f"s{seed}" / "pretrain"
-        stages.append(Stage(pre_dir, "pretrain", probe.method.name, probe.env.suite, seed, "",
+        stages.append(Stage(pre_dir, "pretrain", tag, probe.env.suite, seed, "",
                             tuple(overrides + [f"seed={seed}", f"run_dir={pre_dir}"])))
         for task in tasks:
             ft_dir = grid / f"s{seed}" / f"finetune-{task}"
-            stages.append(Stage(ft_dir, "finetune", probe.method.name, probe.env.suite, seed, task,
+            stages.append(Stage(ft_dir, "finetune", tag, probe.env.suite, seed, task,
                                 tuple([f"env.task={task}", f"seed={seed}", f"run_dir={ft_dir}",
                                        *finetune_overrides]), after=pre_dir))
     return stages

@@ -345,7 +345,84 @@ class Replay:
 
     def dataset(self, batch: int, length: int, device="cpu", prefetch: int = 2) -> "Prefetcher":
         """An iterator of torch batches (B, T, ...) sampled by a background thread."""
-        ds = Prefetcher(self, batch, length, device, prefetch)
+        return self.stream(lambda i: self.sample(batch, length), lambda: self.ready(length),
+                           device=device, prefetch=prefetch)
+
+    # -- n-step transitions (the DDPG backbone) ---------------------------------------------------
+    def _shard_windows(self, length: int, shards: int, shard: int):
+        """(starts, counts, cumulative counts) of windows in the episodes with seq % shards == shard."""
+        key = ("shard", length, shards, shard)
+        if self._cache_key != key:
+            eps = np.asarray(self._episodes, np.int64).reshape(-1, 3)
+            ok = (eps[:, 2] >= length) & (eps[:, 0] % shards == shard)
+            starts, counts = eps[ok, 1], eps[ok, 2] - length + 1
+            self._cache = (starts, counts, np.cumsum(counts))
+            self._cache_key = key
+        return self._cache
+
+    def nstep_ready(self, nstep: int, history: int = 0, shards: int = 1) -> bool:
+        """Whether every shard holds an episode long enough for one n-step transition."""
+        with self._lock:
+            return all(len(self._shard_windows(history + nstep + 1, shards, k)[0]) for k in range(shards))
+
+    def sample_nstep(self, batch: int, nstep: int, discount: float, history: int = 0, obs_key: str = "state",
+                     shards: int = 1, shard: int = 0, extra_keys=()) -> Dict[str, np.ndarray]:
+        """`batch` n-step transitions from the episodes of one shard (seq % shards == shard), uniform over
+        the windows of H + n + 1 steps inside them (H = `history`). With window w = steps j .. j+H+n of
+        one episode (the step arrays hold the action that LED to each obs):
+            obs = w[H], action = w[H+1].action, next_obs = w[H+n],
+            reward = sum_{i<n} discount^i w[H+1+i].reward (up to a terminal step),
+            discount = discount^n, 0 when a terminal step lies in w[H+1 .. H+n],
+            embodiment_id = w[H+1], extra keys (a skill) at w[H],
+            his_obs = w[0 .. H-1] obs, his_action = w[1 .. H] action (history > 0).
+        With episodes of one length this is the official sampler: a uniform episode, then a uniform
+        index, obs indices H .. len-1-n (CEURL DMC_state replay_buffer.py:151-181)."""
+        L = history + nstep + 1
+        H = history
+        with self._lock:
+            starts, counts, cum = self._shard_windows(L, shards, shard)
+            if not len(starts):
+                raise ReplayError(
+                    f"cannot sample {nstep}-step transitions with a history of {history} from shard "
+                    f"{shard} of {shards}: no committed episode of that shard has {L} steps "
+                    f"({len(self._episodes)} episodes, {self._stored} steps). Check nstep_ready() first.")
+            r = self._rng.integers(0, cum[-1], size=batch)
+            ep = np.searchsorted(cum, r, side="right")
+            first = starts[ep] + r - (cum[ep] - counts[ep])                       # (B,) window starts
+            arr = self._arrays
+            obs = arr[obs_key]
+            out = {"obs": np.asarray(obs[first + H]), "next_obs": np.asarray(obs[first + H + nstep]),
+                   "action": np.asarray(arr["action"][first + H + 1]),
+                   "embodiment_id": np.asarray(arr["embodiment_id"][first + H + 1])}
+            steps = first[:, None] + H + 1 + np.arange(nstep)[None, :]            # (B,n) the n rewarded steps
+            term = (np.asarray(arr["is_terminal"][steps]) if "is_terminal" in arr
+                    else np.zeros(steps.shape, bool))
+            alive = np.cumprod(~term, axis=1)                                      # 1 up to and at the terminal
+            before = np.concatenate([np.ones((batch, 1)), alive[:, :-1]], axis=1)  # reward counts through it
+            gammas = discount ** np.arange(nstep)
+            if "reward" in arr:
+                out["reward"] = (np.asarray(arr["reward"][steps], np.float64) * before * gammas).sum(1).astype(np.float32)
+            out["discount"] = (discount ** nstep * alive[:, -1]).astype(np.float32)
+            for key in extra_keys:
+                out[key] = np.asarray(arr[key][first + H])
+            if H:
+                hist = first[:, None] + np.arange(H)[None, :]                      # (B,H)
+                out["his_obs"] = np.asarray(obs[hist])
+                out["his_action"] = np.asarray(arr["action"][hist + 1])
+        return out
+
+    def nstep_dataset(self, batch: int, nstep: int, discount: float, history: int = 0, obs_key: str = "state",
+                      shards: int = 1, extra_keys=(), start: int = 0, device="cpu", prefetch: int = 2) -> "Prefetcher":
+        """Batches of `sample_nstep` for updates start, start+1, ...: batch i comes from shard (start + i) %
+        shards, so a resumed run goes on with the shard the stopped one would have used."""
+        return self.stream(lambda i: self.sample_nstep(batch, nstep, discount, history, obs_key, shards,
+                                                       (start + i) % shards, extra_keys),
+                           lambda: self.nstep_ready(nstep, history, shards), device=device, prefetch=prefetch)
+
+    def stream(self, sample, ready, device="cpu", prefetch: int = 2) -> "Prefetcher":
+        """An iterator of torch batches: batch i is `sample(i)` (numpy arrays), drawn by a background
+        thread once `ready()` holds."""
+        ds = Prefetcher(sample, ready, device, prefetch)
         self._datasets.append(ds)
         return ds
 
@@ -431,11 +508,11 @@ class Prefetcher(Iterator):
     memory on CUDA). The host-to-device copy is issued non-blocking on the consumer's thread so it
     runs on the stream the model uses. The thread starts on the first `next()`."""
 
-    def __init__(self, replay: Replay, batch: int, length: int, device="cpu", prefetch: int = 2):
+    def __init__(self, sample, ready, device="cpu", prefetch: int = 2):
         import torch
 
         self._torch = torch
-        self.replay, self.batch, self.length = replay, batch, length
+        self.sample, self.ready = sample, ready
         self.device = torch.device(device)
         self._pin = self.device.type == "cuda"
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, prefetch))
@@ -444,9 +521,11 @@ class Prefetcher(Iterator):
 
     def _work(self) -> None:
         torch = self._torch
+        i = 0
         while not self._stop.is_set():
             try:
-                arrays = self.replay.sample(self.batch, self.length)
+                arrays = self.sample(i)
+                i += 1
                 item = {k: torch.from_numpy(v) for k, v in arrays.items()}
                 if self._pin:
                     item = {k: v.pin_memory() for k, v in item.items()}
@@ -465,8 +544,8 @@ class Prefetcher(Iterator):
         if self._stop.is_set():
             raise StopIteration
         if self._thread is None:
-            if not self.replay.ready(self.length):
-                self.replay.sample(self.batch, self.length)  # raises the explanatory ReplayError
+            if not self.ready():
+                self.sample(0)  # raises the explanatory ReplayError
             self._thread = threading.Thread(target=self._work, name="replay-prefetch", daemon=True)
             self._thread.start()
         while True:

@@ -21,10 +21,19 @@ from .config import (Config, ConfigError, diff_keys, get_key, is_shape_key, load
 RUNS_ROOT = Path("runs")
 
 
+def run_tag(backbone: str, method: str) -> str:
+    """The method's name in run and grid folders: `peac` on the Dreamer, `ddpg-peac` on another backbone
+    (plain `ddpg` for the backbone's own from-scratch agent)."""
+    if backbone == "dreamer" or method == backbone:
+        return method
+    return f"{backbone}-{method}"
+
+
 def default_run_name(cfg: Config) -> str:
+    tag = run_tag(cfg.backbone, cfg.method.name)
     if cfg.phase == "pretrain":
-        return f"pretrain-{cfg.method.name}-{cfg.env.suite}-s{cfg.seed}"
-    name = f"{cfg.phase}-{cfg.method.name}-{cfg.env.suite}-{cfg.env.task}-s{cfg.seed}"
+        return f"pretrain-{tag}-{cfg.env.suite}-s{cfg.seed}"
+    name = f"{cfg.phase}-{tag}-{cfg.env.suite}-{cfg.env.task}-s{cfg.seed}"
     if cfg.phase == "finetune":
         name += f"-from{Path(cfg.snapshot).stem}"
     return name
@@ -36,7 +45,7 @@ def check_run(cfg: Config, resuming: bool = False) -> None:
     holds everything then). Raises ConfigError naming the fix."""
     import envs
 
-    from .methods import METHODS
+    from .backbones import check_method
 
     try:
         suite = envs.get_suite(cfg.env.suite)
@@ -48,10 +57,21 @@ def check_run(cfg: Config, resuming: bool = False) -> None:
         raise
     except ValueError as exc:  # the registry's errors name the valid choices
         raise ConfigError(str(exc)) from None
-    if cfg.method.name not in METHODS:
-        raise ConfigError(f"unknown method {cfg.method.name!r}; choices: {sorted(METHODS)}")
+    try:
+        check_method(cfg.backbone, cfg.method.name)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if cfg.phase == "pretrain" and not getattr(_method_class(cfg), "pretrains", True):
+        raise ConfigError(f"method {cfg.method.name!r} has no intrinsic reward and cannot pre-train; "
+                          f"use `train` (from scratch) or pick a pre-training method")
     if cfg.phase == "finetune" and not resuming and not Path(cfg.snapshot).is_file():
         raise ConfigError(f"snapshot={cfg.snapshot}: no such file (give RUN/snapshots/FRAMES or its .pt path)")
+
+
+def _method_class(cfg: Config):
+    from .backbones import methods_of
+
+    return methods_of(cfg.backbone)[cfg.method.name]
 
 
 def has_checkpoint(run_dir: Path) -> bool:

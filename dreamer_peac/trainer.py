@@ -143,7 +143,7 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
     import envs
     from envs.rendering import ensure_backend
 
-    from .agent import Agent, NonFiniteLossError
+    from .backbones import NonFiniteLossError, make_agent
     from .checkpoint import Checkpointer, capture_rng, load_snapshot, restore_rng
     from .evaluate import append_records, evaluate, summarize
     from .logger import Logger, Progress, summary_line
@@ -183,7 +183,7 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
             snapshot = load_snapshot(cfg.snapshot)
             check_snapshot_suite(snapshot, suite)
 
-        agent = Agent(cfg, obs_spec, act_dim, suite.num_train, device)
+        agent = make_agent(cfg, obs_spec, act_dim, suite.num_train, device)
         spec = replay_spec(cfg, obs_spec, act_dim, agent)
         replay = Replay(run_dir / "replay", spec, capacity=cfg.train.replay_capacity, seed=cfg.seed)
         ckpt = Checkpointer(run_dir)
@@ -223,7 +223,8 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
         slots.episodes = list(counters.episodes)
         collector = Collector(slots, act_dim, device)
         collector.begin()
-        meta = dict(method=cfg.method.name, suite=cfg.env.suite, task=cfg.env.task, seed=cfg.seed, phase=cfg.phase)
+        meta = dict(method=cfg.method.name, suite=cfg.env.suite, task=cfg.env.task, seed=cfg.seed, phase=cfg.phase,
+                    backbone=cfg.backbone)
         eval_env = env_factory(cfg, reward_free=False)
 
         t = cfg.train
@@ -264,6 +265,8 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
             for slot, rec in records:
                 replay.add({k: rec[k] for k in spec}, worker=slot)
 
+        if t.eval_every > 0 and t.eval_at_start and counters.frames == 0:
+            run_eval()   # frame 0: the policy as it starts (a fresh run; a resume has its record already)
         seed_mode = seed_action_mode(cfg)
         while counters.frames < t.frames:
             mode = seed_mode if counters.frames < t.seed_frames else "explore"
@@ -272,9 +275,9 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
 
             # the updates due at the new frame count (with async_collect the env steps meanwhile); they
             # see the replay committed so far, which the final obs of the step in flight cannot change
-            if counters.frames >= t.seed_frames and replay.ready(t.batch_length):
-                if dataset is None:
-                    dataset = replay.dataset(t.batch_size, t.batch_length, device, prefetch=t.prefetch)
+            if counters.frames >= t.seed_frames and (dataset is not None or agent.ready(replay)):
+                if dataset is None:  # the backbone's sampler, from the update the run is at
+                    dataset = agent.batches(replay, start=counters.updates, prefetch=t.prefetch)
                 due = (counters.frames - t.seed_frames) // t.train_every + 1
                 while counters.updates < due:
                     try:

@@ -9,6 +9,15 @@
         constant changes the reward's scale against the entropy bonus, so it is not a no-op.
     context c = softmax(disc(feat)) (detached): an extra actor/critic input. Fixed at the start state in
         imagination; recomputed at every step when acting.
+
+On the state-based DDPG backbone (`PEACState`, CEURL DMC_state agent/peac.py; state-ddpg-facts.md section 4)
+the same R_CE comes from a history model instead of the world model's feature:
+    q(e | h_t) = softmax(W relu(GRU(h_t))),  h_t = ((o_j, a_j), j = t-H .. t-1), H = 10, from a zero state
+        (the current o_t and a_t are not in it; GRUCell D+A -> W, W = ddpg.hidden; only the Linear is
+        orthogonal-initialised, peac.py:12-31)
+    loss = CE(q(. | h_t), e_true), its own Adam (lr ddpg.lr), one step per update, also when fine-tuning
+    r_t = R_CE(h_t) with coefficient 1, taken before that step (peac.py:93-96 vs 112); the actor and the
+        critic see the state alone (no context input).
 """
 from __future__ import annotations
 
@@ -18,6 +27,9 @@ from typing import Dict
 import torch
 import torch.nn.functional as F
 
+from torch import nn
+
+from ..ddpg.method import StateMethod
 from ..nets import Discriminator, StreamNorm
 from .base import Method
 
@@ -103,3 +115,56 @@ class PEAC(ContextMixin):
     def intrinsic_reward(self, traj, wm):
         rce = self.cross_embodiment_reward(traj)
         return self.reward_norm(rce), {"r_ce": rce.detach().mean()}
+
+
+class ContextGRU(nn.Module):
+    """q(e | h): his_obs (B,H,D), his_action (B,H,A) -> logits (B,N)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, n: int):
+        super().__init__()
+        self.gru = nn.GRUCell(obs_dim + act_dim, hidden)   # torch's default uniform init (as the official)
+        self.head = nn.Linear(hidden, n)
+        nn.init.orthogonal_(self.head.weight.data)
+        self.head.bias.data.fill_(0.0)
+
+    def forward(self, his_obs: Tensor, his_action: Tensor) -> Tensor:
+        x = torch.cat([his_obs, his_action], -1)                     # (B,H,D+A)
+        h = x.new_zeros(x.shape[0], self.gru.hidden_size)            # (B,W)
+        for t in range(x.shape[1]):
+            h = self.gru(x[:, t], h)
+        return self.head(torch.relu(h))
+
+
+class PEACState(StateMethod):
+    """PEAC on the DDPG backbone (see the module docstring)."""
+
+    name = "peac"
+    paper_name = "PEAC"
+    group = "PEAC"
+    summary = "cross-embodiment reward R_CE from a history model"
+    reference = "Ying et al. 2024, PEAC: Unsupervised Pre-training for Cross-Embodiment RL (NeurIPS)"
+    pretrains = True
+    train_in_finetune = True     # the fresh discriminator keeps training when fine-tuning, unused (peac.py:112-113)
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        width = cfg.ddpg.context_hidden or cfg.ddpg.hidden
+        self.context = ContextGRU(obs_dim, act_dim, width, num_embodiments)
+
+    @property
+    def history(self) -> int:
+        return self.cfg.ddpg.history
+
+    def groups(self):
+        return {"context": (["context"], self.cfg.ddpg.lr)}
+
+    def losses(self, batch):
+        logits = self.context(batch["his_obs"], batch["his_action"]).float()      # (B,N)
+        labels = batch["embodiment_id"].long()                                     # (B,)
+        ce = F.cross_entropy(logits, labels)
+        # the reward of the same forward pass, before the step: -log q(e | h) (+ log p(e) if r_ce_constant)
+        reward = self.cfg.method.beta * r_ce(logits.detach(), labels, self.cfg.method.r_ce_constant)
+        metrics = dict(context_ce=ce.detach(), context_acc=(logits.argmax(-1) == labels).float().mean().detach(),
+                       r_ce=reward.mean(),
+                       context_confusion=confusion(logits.detach(), labels, self.num_embodiments))
+        return {"context": ce}, metrics, reward

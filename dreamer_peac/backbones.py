@@ -1,0 +1,88 @@
+"""Backbones as plug-ins: the agent contract the one training loop (trainer.py) drives, and which
+method runs on which backbone.
+
+    backbone  agent                          learns from         methods
+    dreamer   agent.Agent (DreamerV2)        64x64 pixels        methods.METHODS (PEAC, LBS, DIAYN, ...)
+    ddpg      ddpg.agent.DDPGAgent           the state vector    STATE_METHODS below (PEAC, DDPG)
+
+The contract (what trainer.py, evaluate.py, checkpoint.py and the analysis commands call; nothing else):
+
+    agent = make_agent(cfg, obs_spec, act_dim, num_embodiments, device)
+    agent.replay_spec                 {key: (shape, dtype)} the agent's own per-step replay keys
+    agent.policy(obs, state, mode)    obs {obs key (B,...), is_first (B,), embodiment_id (B,)} and the
+                                      agent's state (None at the start) -> ({"action": (B,A) in [-1,1],
+                                      **replay keys}, state); mode explore | eval | random
+    agent.ready(replay)               whether the replay holds what one batch needs
+    agent.batches(replay, start, prefetch)
+                                      an iterator of batches for updates start, start+1, ... (the
+                                      backbone's sampler: windows for the Dreamer, n-step transitions
+                                      for DDPG)
+    agent.update(batch)               one update -> metrics {name: tensor}; raises NonFiniteLossError
+    agent.load_pretrained(snapshot)   the fine-tuning hand-over -> names of the copied modules
+    agent.state_dict() / load_state_dict(sd)
+                                      everything a checkpoint needs (models, optimisers, counters)
+    agent.features(batch)             latent features for t-SNE (B,T,F)
+
+A method declares the backbones it supports by being registered for them; `check_method` refuses an
+unsupported pair before any run folder exists.
+"""
+from __future__ import annotations
+
+from typing import Dict, List
+
+BACKBONES = ("dreamer", "ddpg")
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss of an update was NaN or inf."""
+
+
+def state_methods() -> Dict[str, type]:
+    """The methods of the ddpg backbone: name -> StateMethod class."""
+    from .ddpg.method import StateMethod
+    from .methods.peac import PEACState
+
+    return {cls.name: cls for cls in (StateMethod, PEACState)}
+
+
+def methods_of(backbone: str) -> Dict[str, type]:
+    if backbone == "dreamer":
+        from .methods import METHODS
+
+        return dict(METHODS)
+    if backbone == "ddpg":
+        return state_methods()
+    raise ValueError(f"unknown backbone {backbone!r}; choices: {list(BACKBONES)}")
+
+
+def backbones_of(method: str) -> List[str]:
+    """The backbones a method name is registered on."""
+    return [b for b in BACKBONES if method in methods_of(b)]
+
+
+def check_method(backbone: str, method: str) -> None:
+    """ValueError naming the backbones that do run `method` when `backbone` does not."""
+    if method in methods_of(backbone):
+        return
+    others = backbones_of(method)
+    if others:
+        raise ValueError(f"method {method!r} is not implemented on backbone={backbone}; it runs on "
+                         f"backbone={'|'.join(others)} (methods on {backbone}: {sorted(methods_of(backbone))})")
+    raise ValueError(f"unknown method {method!r} for backbone={backbone}; choices: {sorted(methods_of(backbone))}")
+
+
+def make_method(cfg, obs_dim: int, act_dim: int, num_embodiments: int):
+    """The ddpg backbone's method object (the Dreamer's: methods.make_method)."""
+    check_method(cfg.backbone, cfg.method.name)
+    return methods_of(cfg.backbone)[cfg.method.name](cfg, obs_dim, act_dim, num_embodiments)
+
+
+def make_agent(cfg, obs_spec, act_dim: int, num_embodiments: int, device):
+    check_method(cfg.backbone, cfg.method.name)
+    if cfg.backbone == "ddpg":
+        from .ddpg.agent import DDPGAgent
+
+        return DDPGAgent(cfg, obs_spec, act_dim, num_embodiments, device)
+    from .agent import Agent
+
+    return Agent(cfg, obs_spec, act_dim, num_embodiments, device)

@@ -1,0 +1,84 @@
+"""Actor and critic of the state-based DDPG (facts: CEURL DMC_state agent/ddpg.py, utils.py).
+
+Shapes (dreamer_peac/SHAPES.md): B batch, D state dims (+ the method's meta dims), A action dims,
+W width (ddpg.hidden).
+
+    Actor:  obs (B,D) -> trunk [Linear D->W, LayerNorm, tanh] -> [Linear W->W, ReLU, Linear W->A] -> tanh
+            = mu (B,A); the policy is mu + std * eps with a constant std (ddpg.py:34-68; the state
+            actor's trunk width is the hidden width, ddpg.py:38)
+    Critic: cat(obs, action) (B,D+A) -> trunk [Linear, LayerNorm, tanh] (B,W) -> two heads
+            [Linear W->W, ReLU, Linear W->1] = (Q1, Q2) (B,1) each: the double Q shares its trunk
+            (ddpg.py:71-117)
+Every Linear starts orthogonal (gain 1) with a zero bias; LayerNorm keeps torch's defaults
+(utils.py:59-69).
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import torch
+from torch import nn
+
+Tensor = torch.Tensor
+
+
+def orthogonal_init(module: nn.Module) -> None:
+    """Every nn.Linear below `module`: orthogonal weights (gain 1), zero bias."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.orthogonal_(m.weight.data)
+            if m.bias is not None:
+                m.bias.data.fill_(0.0)
+
+
+def mlp(inp: int, hidden: int, out: int, layers: int = 2) -> nn.Sequential:
+    """`layers` hidden ReLU layers of width `hidden`, then a Linear to `out`."""
+    mods, d = [], inp
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden), nn.ReLU(inplace=True)]
+        d = hidden
+    return nn.Sequential(*mods, nn.Linear(d, out))
+
+
+def trunk(inp: int, width: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inp, width), nn.LayerNorm(width), nn.Tanh())
+
+
+class Actor(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.trunk = trunk(obs_dim, hidden)
+        self.policy = mlp(hidden, hidden, act_dim, layers=1)
+        orthogonal_init(self)
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """obs (B,D) -> mu (B,A) in (-1, 1)."""
+        return torch.tanh(self.policy(self.trunk(obs)))
+
+
+class Critic(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, out: int = 1):
+        super().__init__()
+        self.trunk = trunk(obs_dim + act_dim, hidden)
+        self.q1 = mlp(hidden, hidden, out, layers=1)
+        self.q2 = mlp(hidden, hidden, out, layers=1)
+        orthogonal_init(self)
+
+    def forward(self, obs: Tensor, action: Tensor) -> Tuple[Tensor, Tensor]:
+        """obs (B,D), action (B,A) -> (Q1, Q2), each (B,out)."""
+        h = self.trunk(torch.cat([obs, action], -1))
+        return self.q1(h), self.q2(h)
+
+
+def noisy_action(mu: Tensor, std: float, clip: Optional[float], eps: Optional[Tensor] = None) -> Tensor:
+    """mu + clamp(std * eps, -clip, clip) (no clamp when clip is None), then clamped to [-1+1e-6, 1-1e-6]
+    with a straight-through gradient (utils.py:128-149 TruncatedNormal.sample). `eps` (B,A) standard
+    normal; drawn here when not given."""
+    if eps is None:
+        eps = torch.randn_like(mu)
+    noise = eps * std
+    if clip is not None:
+        noise = noise.clamp(-clip, clip)
+    x = mu + noise
+    bounded = x.clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+    return x - x.detach() + bounded.detach()
