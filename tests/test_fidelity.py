@@ -336,3 +336,20 @@ def test_decoder_output_elu_is_the_official_default():
     assert torch.allclose(a, torch.nn.functional.elu(b), atol=1e-6)
     with pytest.raises(Exception, match="out_act"):
         image_wm("model.decoder.out_act=relu")
+
+
+@pytest.mark.parametrize("name", ["lbs", "peac_lbs", "lbs_context"])
+def test_lbs_head_trains_only_when_reward_free(name):
+    """Official agent/lbs.py:47-55 (and peac_lbs.py:54-60): the LBS regressor is updated only under
+    `reward_free`, which fine-tuning turns off; so in fine-tuning it has no loss and no optimiser."""
+    pre = agent(name, "pretrain")
+    assert "aux/lbs" in pre.optims
+    losses, _ = pre._losses(batch("pretrain"))
+    assert "aux/lbs" in losses
+    ft = agent(name, "finetune")
+    assert "aux/lbs" not in ft.optims
+    before = {k: v.clone() for k, v in ft.method.lbs.state_dict().items()}
+    losses, _ = ft._losses(batch("finetune"))
+    assert not any(k.startswith("aux/lbs") for k in losses)
+    ft.update(batch("finetune"))
+    assert all(torch.equal(v, before[k]) for k, v in ft.method.lbs.state_dict().items())

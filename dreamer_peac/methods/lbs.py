@@ -2,7 +2,8 @@
 
     target_t = KL(post_t || prior_t) summed over the S latents (detached), from the world-model pass
     head: MLP(F [+ N context] -> 4 x 400 -> 1), unit-variance Normal NLL, own Adam (lr model.wm_lr),
-          its regression loss takes DETACHED inputs (it never shapes the world model)
+          its regression loss takes DETACHED inputs (it never shapes the world model); trained in
+          pre-training only (reward-free, official lbs.py:47-55), unused and untrained when fine-tuning
     intrinsic reward(feat_t) = head(feat_t [, c_t]), normalised by a running mean |r| (method.reward_norm).
           On imagined features it is NOT detached: under dynamics backprop its gradient reaches the actor
           through feat_t (official CEURL agent/lbs.py, agent/peac_lbs.py:67-69). With a context (PEAC-LBS,
@@ -34,11 +35,23 @@ class LBS(Method):
         context = self.disc(feat).float().softmax(-1).to(feat.dtype)
         return torch.cat([feat, context], -1)
 
+    @property
+    def trains_lbs(self) -> bool:
+        """The head trains only while reward-free: official lbs.py:47-55 and peac_lbs.py:54-60 update it
+        under `if self.reward_free`, which finetune_mode turns off (peac.py:270; plain LBS fine-tunes as a
+        DreamerAgent, which has no LBS head). In fine-tuning it has no optimiser and no loss."""
+        return self.phase == "pretrain"
+
     def aux_groups(self):
-        return {**super().aux_groups(), "lbs": (["lbs"], self.cfg.model.wm_lr)}
+        groups = super().aux_groups()
+        if self.trains_lbs:
+            groups["lbs"] = (["lbs"], self.cfg.model.wm_lr)
+        return groups
 
     def aux_losses(self, post, batch):
         losses, metrics = super().aux_losses(post, batch)
+        if not self.trains_lbs:
+            return losses, metrics
         target = post["kl"].detach().float()                               # (B,T)
         pred = self.lbs(self._lbs_input(post["feat"].detach()).detach()).float()   # (B,T)
         losses["lbs"] = self.cfg.method.lbs_scale * unit_normal_nll(pred, target, 0).mean()
