@@ -133,6 +133,11 @@ class MethodConfig:
     reward_norm_momentum: float = 0.95
     actor_ent: Optional[float] = None  # method override of model.actor_ent (PEAC-DIAYN: 0.1)
     meta_ent: float = 1e-4           # meta-controller entropy (fine-tuning skill methods)
+    finetune_actor_ent: Optional[float] = None  # entropy scale of the fine-tuned actor (a meta-controller's
+                                     # skill executor included); None = the official value per method:
+                                     # model.actor_ent (1e-4), except 0 for the skill executors of the
+                                     # meta-controllers (no entropy term, peac_diayn.py:619-646,
+                                     # skill_utils.py:268,294) and for APS / CIC (aps.py:62-67, cic.py:97-103)
     meta_lr: float = 8e-5
     r_ce_constant: bool = False      # True: R_CE = log p(e) - log q(e|.) as the paper writes it; the official
                                      # code drops the constant log p(e) = -log N (CEURL agent/peac.py)

@@ -128,12 +128,14 @@ def test_entropy_bonus_pulls_on_a_wide_sigma():
     assert abs(log_s.grad.item()) < 0.1
 
 
-@pytest.mark.parametrize("name,pre", [("lbs", 0.0), ("peac_lbs", 1e-4), ("diayn", 0.1), ("peac_diayn", 0.1)])
-def test_actor_entropy_pretrain_from_the_agent_yaml_finetune_1e_4(name, pre):
+@pytest.mark.parametrize("name,pre,ft", [("lbs", 0.0, 1e-4), ("peac_lbs", 1e-4, 1e-4), ("diayn", 0.1, 1e-4),
+                                         ("peac_diayn", 0.1, 0.0), ("diayn_context", 0.1, 0.0)])
+def test_actor_entropy_pretrain_from_the_agent_yaml_finetune_official(name, pre, ft):
     """Official lbs_dreamer.yaml:9 (0), peac_lbs.yaml:15 (context_actor_ent 1e-4), diayn_dreamer.yaml:15;
-    fine-tuning: 1e-4 for all (dreamer_finetune.yaml:60, diayn.py:64)."""
+    fine-tuning: 1e-4 (dreamer_finetune.yaml:60, diayn.py:64), except the meta-controller's skill executor,
+    whose loss has no entropy term (peac_diayn.py:619-646)."""
     assert make_method(cfg(name), F_DIM, ACT, N_EMB).actor_entropy == pytest.approx(pre)
-    assert make_method(cfg(name, "finetune"), F_DIM, ACT, N_EMB).actor_entropy == pytest.approx(1e-4)
+    assert make_method(cfg(name, "finetune"), F_DIM, ACT, N_EMB).actor_entropy == pytest.approx(ft)
 
 
 # ---- 3, 4. plain DIAYN pre-training ----------------------------------------------------------------
@@ -353,3 +355,35 @@ def test_lbs_head_trains_only_when_reward_free(name):
     assert not any(k.startswith("aux/lbs") for k in losses)
     ft.update(batch("finetune"))
     assert all(torch.equal(v, before[k]) for k, v in ft.method.lbs.state_dict().items())
+
+
+def test_peac_diayn_skill_executor_has_no_entropy_term_in_finetune(monkeypatch):
+    """Official agent/peac_diayn.py:619-646: the executor's loss is -(weight * target[1:]).mean(), no entropy
+    (finetune_mode sets skill_actor_ent, which that loss never reads). method.finetune_actor_ent=1e-4: ours
+    before, DreamerV2's 1e-4 like every other fine-tuned actor; protocol.variant=symmetric does the same."""
+    import dreamer_peac.nets.dists as dists
+    losses = {}
+    for extra in ([], ["method.finetune_actor_ent=1e-4"], ["protocol.variant=symmetric"]):
+        ag = agent("peac_diayn", "finetune", *extra)
+        assert isinstance(ag.behavior, MetaSkillBehavior)
+        start = start_states(ag)
+        for huge in (False, True):      # a huge executor entropy moves the actor loss only if it is used
+            if huge:
+                monkeypatch.setattr(dists.ClampedNormal, "entropy", lambda self: torch.full(self.loc.shape[:-1], 1e6))
+            torch.manual_seed(1)
+            out, _ = ag.behavior.losses(ag.wm, ag.method, start)
+            losses[(tuple(extra), huge)] = out["actor"].item()
+            monkeypatch.undo()
+    official = ()
+    assert losses[(official, False)] == losses[(official, True)]
+    for extra in (("method.finetune_actor_ent=1e-4",), ("protocol.variant=symmetric",)):
+        assert losses[(extra, True)] < losses[(extra, False)] - 1.0
+
+
+def start_states(ag, n=4):
+    rssm = ag.wm.rssm
+    start = dict(deter=torch.randn(n, rssm.deter_dim),
+                 stoch=torch.nn.functional.one_hot(torch.randint(rssm.classes, (n, rssm.stoch)), rssm.classes).float())
+    start["feat"] = rssm.feat(start["stoch"], start["deter"])
+    start["embodiment_id"] = torch.zeros(n, dtype=torch.long)
+    return start

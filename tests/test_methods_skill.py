@@ -133,7 +133,8 @@ def test_registry_inputs_and_replay_spec():
     assert d.replay_spec == {"skill": ((K,), np.dtype(np.float32))}
     # official pre-training entropy 0.1 for both (CEURL diayn_dreamer.yaml:15, peac_diayn.yaml:16)
     assert p.actor_entropy == pytest.approx(0.1) and d.actor_entropy == pytest.approx(0.1)
-    assert make_method(cfg_for("peac_diayn", "finetune"), 8, ACT, N_EMB).actor_entropy == pytest.approx(1e-4)
+    # fine-tuning: the meta-controller's skill executor has no entropy term (peac_diayn.py:619-646)
+    assert make_method(cfg_for("peac_diayn", "finetune"), 8, ACT, N_EMB).actor_entropy == 0.0
     assert d.skill_net.emb_head is None and p.skill_net.emb_head.out_features == N_EMB
     assert p.skill_net.trunk[0].out_features == 32   # small preset skill_units
 

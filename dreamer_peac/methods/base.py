@@ -37,12 +37,15 @@ A method never copies the agent; it plugs into it at these points (shape symbols
    names whose parameters get `requires_grad=False` and no optimiser (a frozen skill network).
 
 5. Knobs: `actor_entropy` (the actor entropy scale: cfg.method.actor_ent in pre-training where a method
-   preset sets it, cfg.model.actor_ent in fine-tuning),
+   preset sets it; in fine-tuning cfg.method.finetune_actor_ent if set, else `official_finetune_ent` under
+   the official protocol, else cfg.model.actor_ent),
    `grad_heads()` (which heads' losses reach the world model; the reward head is dropped in pretrain).
    Class attributes: `official_finetune_heads` (the heads the official code lets shape the world model
-   when fine-tuning this method) and `finetune_reward_norm` (see 2). Both apply under
-   protocol.variant=official only; under symmetric every method uses cfg.model.grad_heads and no
-   reward normalisation in fine-tuning.
+   when fine-tuning this method) and `finetune_reward_norm` (see 2). Both apply under the official
+   fine-tuning protocol (protocol.variant=official or corrected) only; under symmetric every method uses
+   cfg.model.grad_heads and no reward normalisation in fine-tuning.
+   `official` is that protocol; `official_forms` (protocol.variant=official only) selects the image
+   baselines' official forms as released, bugs included (symmetric and corrected use the corrected forms).
 
 6. Replacing the behaviour learner, and a hook before each update.
    `prepare_update(batch, agent)` is called at the start of every `Agent.update` with the (device) batch,
@@ -69,7 +72,7 @@ The imagined `traj` dict has (H+1 steps, N = B*T start states):
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, List, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import torch
 from torch import nn
@@ -90,6 +93,10 @@ class Method(nn.Module):
     # YAML: grad_heads [decoder]).
     official_finetune_heads: Tuple[str, ...] = ("decoder", "reward")
     finetune_reward_norm = False
+    # the fine-tuned actor's entropy scale in the official code; None = cfg.model.actor_ent (1e-4). Where
+    # `finetune_ent_is_bug`, the corrected forms (protocol.variant=corrected) use cfg.model.actor_ent instead.
+    official_finetune_ent: Optional[float] = None
+    finetune_ent_is_bug = False
 
     def __init__(self, cfg, feat_dim: int, act_dim: int, num_embodiments: int):
         super().__init__()
@@ -168,21 +175,36 @@ class Method(nn.Module):
     @property
     def actor_entropy(self) -> float:
         """Pre-training: cfg.method.actor_ent where a method preset sets it (official agent YAMLs: LBS and
-        the exploration baselines 0, the skill methods 0.1), else cfg.model.actor_ent. Fine-tuning:
-        cfg.model.actor_ent (1e-4) for every method, as the official code (dreamer_finetune.yaml:60 for
-        DreamerAgent fine-tuning, peac_lbs.yaml:15 context_actor_ent, diayn.py:64 finetune_mode)."""
+        the exploration baselines 0, the skill methods 0.1), else cfg.model.actor_ent. Fine-tuning (and
+        phase=train): cfg.method.finetune_actor_ent if set; else, under the official protocol, the class's
+        `official_finetune_ent` where it has one (a skill executor without entropy term, APS / CIC at 0);
+        else cfg.model.actor_ent (1e-4: dreamer_finetune.yaml:60 for DreamerAgent fine-tuning,
+        peac_lbs.yaml:15 context_actor_ent, diayn.py:64 and lsd.py:69 finetune_mode)."""
         ent = self.cfg.method.actor_ent
-        if ent is None or self.phase != "pretrain":
-            return self.cfg.model.actor_ent
-        return ent
+        if self.phase == "pretrain":
+            return self.cfg.model.actor_ent if ent is None else ent
+        if self.cfg.method.finetune_actor_ent is not None:
+            return self.cfg.method.finetune_actor_ent
+        official = self.official_finetune_ent
+        if (self.phase == "finetune" and self.official and official is not None
+                and not (self.finetune_ent_is_bug and not self.official_forms)):
+            return official
+        return self.cfg.model.actor_ent
 
     @property
     def official(self) -> bool:
+        """Fine-tuning follows the official protocol (protocol.variant=official or corrected)."""
+        return self.cfg.protocol.variant != "symmetric"
+
+    @property
+    def official_forms(self) -> bool:
+        """The image baselines' official forms as released, bugs included (protocol.variant=official);
+        False under corrected and symmetric (the corrected forms)."""
         return self.cfg.protocol.variant == "official"
 
     def grad_heads(self) -> List[str]:
         """Heads whose NLL reaches the world model. The reward head exists only outside pretrain.
-        Fine-tuning: `official_finetune_heads` under protocol.variant=official (PEAC and skill methods:
+        Fine-tuning: `official_finetune_heads` under the official protocol (PEAC and skill methods:
         [decoder]; the rest [decoder, reward]), cfg.model.grad_heads for every method under symmetric.
         Pre-training and phase=train use cfg.model.grad_heads (without the reward head in pretrain)."""
         if self.phase == "finetune" and self.official:

@@ -37,9 +37,11 @@ Fine-tuning (phase=finetune, also phase=train)
           z* = argmax_k mean_b( sum_t r[b,t] * sum_t log pi(a[b,t] | feat[b,t], z_k) )
       over a replay batch (a[b,t] is the stored action that led to obs t, paired with feat t as the
       official code pairs them), and the actor-critic fine-tunes with z* as its fixed skill input.
-    Skill-actor entropy in fine-tuning: model.actor_ent (1e-4), NOT the pre-training method.actor_ent
-    (PEAC-DIAYN's 0.1), as the official `finetune_mode` resets it (the official executor loss then drops
-    the entropy term altogether; we keep DreamerV2's 1e-4 like every other fine-tuned actor here).
+    Skill-actor entropy in fine-tuning, NOT the pre-training method.actor_ent (PEAC-DIAYN's 0.1): the
+    regressed skill's actor-critic uses model.actor_ent (1e-4, the official `finetune_mode`, diayn.py:60-65);
+    a meta-controller's skill executor has NO entropy term, as the official executor loss
+    `-(weight * target[1:]).mean()` (peac_diayn.py:619-646; Choreographer's MetaCtrlAC, skill_utils.py:268,294).
+    method.finetune_actor_ent=X sets it for any of them (1e-4: every fine-tuned actor alike).
 """
 from __future__ import annotations
 
@@ -144,6 +146,12 @@ class DIAYN(Method):
         # the regressed skill z* (K,) and whether it is set; buffers, so checkpoints keep them
         self.register_buffer("solved_skill", torch.zeros(mc.num_skills))
         self.register_buffer("solved", torch.zeros((), dtype=torch.bool))
+
+    @property
+    def official_finetune_ent(self):
+        """0 for a meta-controller's skill executor (no entropy term in the official executor loss,
+        peac_diayn.py:619-646); None (model.actor_ent) for the regressed skill's actor-critic."""
+        return 0.0 if self.finetuning and not self.regress else None
 
     # ---- context hooks (PEAC-DIAYN overrides) --------------------------------------------------
     def context_dims(self) -> Dict[str, int]:
