@@ -1,4 +1,4 @@
-"""The one training loop behind `train`, `pretrain` and `finetune`.
+"""The one training loop behind `train`, `pretrain` and `finetune`, for every backbone.
 
     env slots --(records)--> replay --(batches)--> agent.update
         ^                                             |
@@ -140,208 +140,249 @@ class Counters:
 # The loop
 # ----------------------------------------------------------------------------------------------
 def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str], None]] = None) -> Dict[str, float]:
-    import envs
-    from envs.rendering import ensure_backend
-
-    from .backbones import NonFiniteLossError, make_agent
-    from .checkpoint import Checkpointer, capture_rng, load_snapshot, restore_rng
-    from .evaluate import append_records, evaluate, summarize
-    from .logger import Logger, Progress, summary_line
-    from .replay import Replay
-    from .rundir import truncate_jsonl
+    """Train one run (any backbone: the agent contract of dreamer_peac/backbones.py) to cfg.train.frames.
+    -> the final metrics (scalars)."""
+    from .logger import Logger
 
     run_dir = Path(run_dir)
     if cfg.train.async_collect and not cfg.env.parallel:
         raise ConfigError("train.async_collect=true steps the envs in worker processes while the learner "
                           "updates: set env.parallel=true as well")
     logger = Logger(run_dir, cfg.logger, to_dict(cfg))
-    say = log or logger.log_text
-    slots = None
+    run = None
     try:
-        suite = envs.get_suite(cfg.env.suite)
+        run = Run(cfg, run_dir, resumed, log or logger.log_text, logger)
+        if run.counters.frames >= cfg.train.frames:
+            run.say(f"{run_dir} is already complete ({run.counters.frames} frames); nothing to do")
+            return {}
+        run.start()
+        while run.counters.frames < cfg.train.frames:
+            run.act()        # obs_t: the policy acts, the step is sent
+            run.learn()      # the updates due at the new frame count (async: while the envs step)
+            run.observe()    # obs_t+1: finished episodes are reset
+            run.callbacks()  # snapshots, evaluation, logging, checkpoints
+        return run.finish()
+    finally:
+        if run is not None:
+            run.close()   # also on an error: no env worker is left behind (a step in flight is drained)
+        logger.close()
+
+
+class Run:
+    """One run's pieces (envs, agent, replay, checkpoints, counters) and the steps `train` drives."""
+
+    def __init__(self, cfg: Config, run_dir: Path, resumed: bool, say: Callable[[str], None], logger):
+        import envs
+        from envs.rendering import ensure_backend
+
+        from .backbones import make_agent
+        from .checkpoint import Checkpointer, load_snapshot
+        from .replay import Replay
+
+        self.cfg, self.run_dir, self.say, self.logger = cfg, run_dir, say, logger
+        self.slots = self.replay = None
+        suite = self.suite = envs.get_suite(cfg.env.suite)
         if cfg.phase == "pretrain" and cfg.env.task not in suite.tasks:
             cfg.env.task = suite.pretrain_task  # reward-free: the task only sets the initial state
         suite.check_task(cfg.env.task)
-        train_ids = suite.resolve_ids(cfg.env.embodiments)
-        eval_ids = suite.resolve_ids(cfg.env.eval_embodiments)
-        backend = ensure_backend()
-        say(f"render backend: MUJOCO_GL={backend}")
-        device = resolve_device(cfg)
+        self.train_ids = suite.resolve_ids(cfg.env.embodiments)
+        self.eval_ids = suite.resolve_ids(cfg.env.eval_embodiments)
+        say(f"render backend: MUJOCO_GL={ensure_backend()}")
+        self.device = resolve_device(cfg)
         if cfg.train.threads > 0:
             torch.set_num_threads(cfg.train.threads)
         seed_everything(cfg.seed)
 
-        reward_free = cfg.phase == "pretrain"
-        make_env = env_factory(cfg, reward_free)
-        probe = make_env(train_ids[0])
+        self.reward_free = cfg.phase == "pretrain"
+        self.make_env = env_factory(cfg, self.reward_free)
+        probe = self.make_env(self.train_ids[0])
         obs_spec = observation_spec(probe, cfg)
-        act_dim = int(probe.action_space.shape[0])
+        self.act_dim = int(probe.action_space.shape[0])
         probe.close()
-
         snapshot = None
         if cfg.phase == "finetune" and not resumed:
             snapshot = load_snapshot(cfg.snapshot)
             check_snapshot_suite(snapshot, suite)
 
-        agent = make_agent(cfg, obs_spec, act_dim, suite.num_train, device)
-        spec = replay_spec(cfg, obs_spec, act_dim, agent)
-        replay = Replay(run_dir / "replay", spec, capacity=cfg.train.replay_capacity, seed=cfg.seed)
-        ckpt = Checkpointer(run_dir)
-        slots_ids = [[i] for i in train_ids] if cfg.env.parallel else [list(train_ids)]
-        counters = Counters(episodes=[0] * len(slots_ids))
-
+        self.agent = make_agent(cfg, obs_spec, self.act_dim, suite.num_train, self.device)
+        self.spec = replay_spec(cfg, obs_spec, self.act_dim, self.agent)
+        self.replay = Replay(run_dir / "replay", self.spec, capacity=cfg.train.replay_capacity, seed=cfg.seed)
+        self.ckpt = Checkpointer(run_dir)
+        self.slot_ids = [[i] for i in self.train_ids] if cfg.env.parallel else [list(self.train_ids)]
+        self.counters = Counters(episodes=[0] * len(self.slot_ids))
         if resumed:
-            state = ckpt.load_latest()
-            if state is None:
-                raise RunError(f"{run_dir} has no readable checkpoint to resume from")
-            agent.load_state_dict(state["agent"])
-            replay.load_state_dict(state["replay"])
-            counters = Counters(**state["counters"])
-            restore_rng(state["rng"])
-            for name in ("metrics.jsonl", "eval.jsonl"):
-                truncate_jsonl(run_dir / name, "step" if name == "metrics.jsonl" else "frame", counters.frames)
-            if (run_dir / "eval.jsonl").exists():
-                from .evaluate import write_csv
-                write_csv(run_dir / "eval.jsonl", run_dir / "eval.csv")
-            say(f"resumed from checkpoint at frame {counters.frames} ({counters.updates} updates, "
-                f"replay {len(replay)} steps)")
+            self._resume()
         elif snapshot is not None:
-            copied = agent.load_pretrained(snapshot["agent"])
+            copied = self.agent.load_pretrained(snapshot["agent"])
             say(f"fine-tuning from {cfg.snapshot} (frame {snapshot.get('frame')}): copied {', '.join(copied)}")
 
-        if counters.frames >= cfg.train.frames:
-            say(f"{run_dir} is already complete ({counters.frames} frames); nothing to do")
-            replay.close()
-            return {}
+    def _resume(self) -> None:
+        from .checkpoint import restore_rng
+        from .evaluate import write_csv
+        from .rundir import truncate_jsonl
 
+        state = self.ckpt.load_latest()
+        if state is None:
+            raise RunError(f"{self.run_dir} has no readable checkpoint to resume from")
+        self.agent.load_state_dict(state["agent"])
+        self.replay.load_state_dict(state["replay"])
+        self.counters = Counters(**state["counters"])
+        restore_rng(state["rng"])
+        for name, key in (("metrics.jsonl", "step"), ("eval.jsonl", "frame")):
+            truncate_jsonl(self.run_dir / name, key, self.counters.frames)
+        if (self.run_dir / "eval.jsonl").exists():
+            write_csv(self.run_dir / "eval.jsonl", self.run_dir / "eval.csv")
+        self.say(f"resumed from checkpoint at frame {self.counters.frames} ({self.counters.updates} updates, "
+                 f"replay {len(self.replay)} steps)")
+
+    # ---- the steps of the loop --------------------------------------------------------------------
+    def start(self) -> None:
         from .driver import Collector, EnvSlots
+        from .logger import Progress
 
-        native = {e.id: e.action_dim for e in suite.embodiments}
-        slots = EnvSlots(make_env, slots_ids, seed=cfg.seed, parallel=cfg.env.parallel,
-                         overlap=cfg.train.async_collect,
-                         action_dims=native if any(n != act_dim for n in native.values()) else None)
-        slots.episodes = list(counters.episodes)
-        collector = Collector(slots, act_dim, device)
-        collector.begin()
-        meta = dict(method=cfg.method.name, suite=cfg.env.suite, task=cfg.env.task, seed=cfg.seed, phase=cfg.phase,
-                    backbone=cfg.backbone)
-        eval_env = env_factory(cfg, reward_free=False)
-
-        t = cfg.train
-        step_frames = slots.size * cfg.env.action_repeat
+        cfg, t = self.cfg, self.cfg.train
+        native = {e.id: e.action_dim for e in self.suite.embodiments}
+        self.slots = EnvSlots(self.make_env, self.slot_ids, seed=cfg.seed, parallel=cfg.env.parallel,
+                              overlap=t.async_collect,
+                              action_dims=native if any(n != self.act_dim for n in native.values()) else None)
+        self.slots.episodes = list(self.counters.episodes)
+        self.collector = Collector(self.slots, self.act_dim, self.device)
+        self.collector.begin()
+        self.meta = dict(method=cfg.method.name, suite=cfg.env.suite, task=cfg.env.task, seed=cfg.seed,
+                         phase=cfg.phase, backbone=cfg.backbone)
+        self.eval_env = env_factory(cfg, reward_free=False)
+        self.step_frames = self.slots.size * cfg.env.action_repeat
         if t.async_collect:
-            say(f"asynchronous collection: {slots.size} env workers step while the learner updates "
-                f"({step_frames / t.train_every:g} updates per {step_frames}-frame vector step)")
-        progress = Progress(t.frames, counters.frames, cfg.logger.progress)
-        metrics = MetricMean()
-        dataset = None
-        last_ckpt = time.time()
-        last_log_frames, last_log_time = counters.frames, time.time()
-        ckpt_due = False
+            self.say(f"asynchronous collection: {self.slots.size} env workers step while the learner updates "
+                     f"({self.step_frames / t.train_every:g} updates per {self.step_frames}-frame vector step)")
+        self.progress = Progress(t.frames, self.counters.frames, cfg.logger.progress)
+        self.metrics = MetricMean()
+        self.dataset = None
+        self.last_ckpt = time.time()
+        self.last_log_frames, self.last_log_time = self.counters.frames, time.time()
+        self.ckpt_due = False
+        self.seed_mode = seed_action_mode(cfg)
+        if t.eval_every > 0 and t.eval_at_start and self.counters.frames == 0:
+            self.evaluate()   # frame 0: the policy as it starts (a fresh run; a resume has its record already)
 
-        def run_eval():
-            records = evaluate(agent, eval_env, eval_ids, t.eval_episodes, suite, counters.frames,
-                               cfg.seed, meta, device)
-            append_records(run_dir, records)
-            metrics.add({k: torch.tensor(v) for k, v in summarize(records).items()})
+    def _add(self, records) -> None:
+        for slot, rec in records:
+            self.replay.add({k: rec[k] for k in self.spec}, worker=slot)
 
-        def save_snapshot(frame: int) -> None:
-            ckpt.save_snapshot(dict(agent=agent.state_dict(), config=to_dict(cfg), frame=frame,
-                                    suite=suite_signature(suite)), frame)
-            counters.snapshots_done.append(frame)
-            say(f"snapshot at frame {frame}: {run_dir / 'snapshots' / f'{frame}.pt'}")
+    def act(self) -> None:
+        mode = self.seed_mode if self.counters.frames < self.cfg.train.seed_frames else "explore"
+        self._add(self.collector.act(lambda o, s: self.agent.policy(o, s, mode)))
+        self.counters.frames += self.step_frames
 
-        def save_checkpoint():
-            replay.flush()  # commit the episodes that just ended (a new one starts with is_first)
-            # a slot whose episode was only reset (nothing recorded yet) starts that same episode (same
-            # seed, same embodiment) again on resume, as the run would have gone on without the stop
-            episodes = [n - int(first) for n, first in zip(slots.episodes, collector.is_first)]
-            state = dict(version=CKPT_VERSION, config=to_dict(cfg), agent=agent.state_dict(),
-                         replay=replay.state_dict(), rng=capture_rng(),
-                         counters=dict(vars(counters), episodes=episodes))
-            ckpt.save(state, counters.frames)
+    def learn(self) -> None:
+        """The updates due at the current frame count: one per train_every frames after seed_frames. They
+        see the replay committed so far, which the final obs of the step in flight cannot change."""
+        from .backbones import NonFiniteLossError
 
-        def add_records(records) -> None:
-            for slot, rec in records:
-                replay.add({k: rec[k] for k in spec}, worker=slot)
+        t, c = self.cfg.train, self.counters
+        if c.frames < t.seed_frames or (self.dataset is None and not self.agent.ready(self.replay)):
+            return
+        if self.dataset is None:  # the backbone's sampler, from the update the run is at
+            self.dataset = self.agent.batches(self.replay, start=c.updates, prefetch=t.prefetch)
+        due = (c.frames - t.seed_frames) // t.train_every + 1
+        while c.updates < due:
+            try:
+                self.metrics.add(self.agent.update(next(self.dataset)))
+            except NonFiniteLossError as exc:
+                raise RunError(f"stopped at frame {c.frames}: {exc}. The last good checkpoint "
+                               f"in {self.run_dir / 'checkpoints'} is untouched.") from None
+            c.updates += 1
 
-        if t.eval_every > 0 and t.eval_at_start and counters.frames == 0:
-            run_eval()   # frame 0: the policy as it starts (a fresh run; a resume has its record already)
-        seed_mode = seed_action_mode(cfg)
-        while counters.frames < t.frames:
-            mode = seed_mode if counters.frames < t.seed_frames else "explore"
-            add_records(collector.act(lambda o, s: agent.policy(o, s, mode)))  # obs_t; the step is sent
-            counters.frames += step_frames
+    def observe(self) -> None:
+        tic = time.perf_counter()
+        records, finished = self.collector.observe()
+        self.metrics.add({"time/env_wait_ms": torch.tensor(1000 * (time.perf_counter() - tic))})
+        self._add(records)
+        for ep in finished:
+            self.counters.last_return = ep["ret"]
+            if not self.reward_free:
+                self.metrics.add({"episode/return": torch.tensor(ep["ret"]),
+                                  f"episode/return_e{ep['embodiment_id']}": torch.tensor(ep["ret"])})
+            self.metrics.add({"episode/length": torch.tensor(float(ep["length"]))})
 
-            # the updates due at the new frame count (with async_collect the env steps meanwhile); they
-            # see the replay committed so far, which the final obs of the step in flight cannot change
-            if counters.frames >= t.seed_frames and (dataset is not None or agent.ready(replay)):
-                if dataset is None:  # the backbone's sampler, from the update the run is at
-                    dataset = agent.batches(replay, start=counters.updates, prefetch=t.prefetch)
-                due = (counters.frames - t.seed_frames) // t.train_every + 1
-                while counters.updates < due:
-                    try:
-                        metrics.add(agent.update(next(dataset)))
-                    except NonFiniteLossError as exc:
-                        raise RunError(f"stopped at frame {counters.frames}: {exc}. The last good checkpoint "
-                                       f"in {run_dir / 'checkpoints'} is untouched.") from None
-                    counters.updates += 1
+    def callbacks(self) -> None:
+        t, c = self.cfg.train, self.counters
+        for frame in t.snapshot_frames:
+            if c.frames >= frame and frame not in c.snapshots_done:
+                self.save_snapshot(frame)
+                self.ckpt_due = True
+        if t.eval_every > 0 and c.frames // t.eval_every > c.evals_done:
+            c.evals_done = c.frames // t.eval_every
+            self.evaluate()
+        if c.frames - self.last_log_frames >= t.log_every:
+            self.log()
+        self.progress.update(c.frames, ret=c.last_return)
+        if time.time() - self.last_ckpt >= t.checkpoint_minutes * 60:
+            self.ckpt_due = True
+        if self.ckpt_due and self.collector.is_first.all():  # episode boundary: replay and counters agree
+            self.save_checkpoint()
+            self.last_ckpt, self.ckpt_due = time.time(), False
 
-            tic = time.perf_counter()
-            records, finished = collector.observe()  # obs_t+1; finished slots are reset
-            metrics.add({"time/env_wait_ms": torch.tensor(1000 * (time.perf_counter() - tic))})
-            add_records(records)
-            for ep in finished:
-                counters.last_return = ep["ret"]
-                if not reward_free:
-                    metrics.add({"episode/return": torch.tensor(ep["ret"]),
-                                 f"episode/return_e{ep['embodiment_id']}": torch.tensor(ep["ret"])})
-                metrics.add({"episode/length": torch.tensor(float(ep["length"]))})
-
-            for frame in t.snapshot_frames:
-                if counters.frames >= frame and frame not in counters.snapshots_done:
-                    save_snapshot(frame)
-                    ckpt_due = True
-
-            if t.eval_every > 0 and counters.frames // t.eval_every > counters.evals_done:
-                counters.evals_done = counters.frames // t.eval_every
-                run_eval()
-
-            if counters.frames - last_log_frames >= t.log_every:
-                now = time.time()
-                out = metrics.result()
-                out["fps"] = torch.tensor((counters.frames - last_log_frames) / max(now - last_log_time, 1e-9))
-                out["replay_steps"] = torch.tensor(float(len(replay)))
-                out["updates"] = torch.tensor(float(counters.updates))
-                logger.log(counters.frames, out)
-                progress.write(summary_line(counters.frames, out))
-                last_log_frames, last_log_time = counters.frames, now
-            progress.update(counters.frames, ret=counters.last_return)
-
-            if time.time() - last_ckpt >= t.checkpoint_minutes * 60:
-                ckpt_due = True
-            if ckpt_due and collector.is_first.all():  # episode boundary: replay and counters agree
-                save_checkpoint()
-                last_ckpt, ckpt_due = time.time(), False
-
-        # end of run: a final evaluation, snapshot and checkpoint
-        if t.eval_every > 0 and (not (run_dir / "eval.jsonl").exists() or counters.frames % t.eval_every):
-            run_eval()
-        out = metrics.result()
-        out["replay_steps"] = torch.tensor(float(len(replay)))
-        if counters.frames != last_log_frames:   # one record per step (the last periodic log may be at it)
-            logger.log(counters.frames, out)
-        if cfg.phase == "pretrain" and counters.frames not in counters.snapshots_done:
-            save_snapshot(counters.frames)
-        save_checkpoint()
-        progress.close()
-        say(f"done: {counters.frames} frames, {counters.updates} updates; run folder {run_dir}")
-        replay.close()
+    def finish(self) -> Dict[str, float]:
+        """End of run: a final evaluation, snapshot and checkpoint. -> the last metrics."""
+        c, t = self.counters, self.cfg.train
+        if t.eval_every > 0 and (not (self.run_dir / "eval.jsonl").exists() or c.frames % t.eval_every):
+            self.evaluate()
+        out = self.metrics.result()
+        out["replay_steps"] = torch.tensor(float(len(self.replay)))
+        if c.frames != self.last_log_frames:   # one record per step (the last periodic log may be at it)
+            self.logger.log(c.frames, out)
+        if self.cfg.phase == "pretrain" and c.frames not in c.snapshots_done:
+            self.save_snapshot(c.frames)
+        self.save_checkpoint()
+        self.progress.close()
+        self.say(f"done: {c.frames} frames, {c.updates} updates; run folder {self.run_dir}")
         return {k: float(v) for k, v in out.items() if torch.is_tensor(v) and v.ndim == 0}
-    finally:
-        if slots is not None:
-            slots.close()  # also on an error: no worker is left behind (a step in flight is drained)
-        logger.close()
+
+    def close(self) -> None:
+        if self.slots is not None:
+            self.slots.close()
+        if self.replay is not None:
+            self.replay.close()
+
+    # ---- callbacks ----------------------------------------------------------------------------------
+    def evaluate(self) -> None:
+        from .evaluate import append_records, evaluate, summarize
+
+        records = evaluate(self.agent, self.eval_env, self.eval_ids, self.cfg.train.eval_episodes, self.suite,
+                           self.counters.frames, self.cfg.seed, self.meta, self.device)
+        append_records(self.run_dir, records)
+        self.metrics.add({k: torch.tensor(v) for k, v in summarize(records).items()})
+
+    def log(self) -> None:
+        from .logger import summary_line
+
+        now, c = time.time(), self.counters
+        out = self.metrics.result()
+        out["fps"] = torch.tensor((c.frames - self.last_log_frames) / max(now - self.last_log_time, 1e-9))
+        out["replay_steps"] = torch.tensor(float(len(self.replay)))
+        out["updates"] = torch.tensor(float(c.updates))
+        self.logger.log(c.frames, out)
+        self.progress.write(summary_line(c.frames, out))
+        self.last_log_frames, self.last_log_time = c.frames, now
+
+    def save_snapshot(self, frame: int) -> None:
+        self.ckpt.save_snapshot(dict(agent=self.agent.state_dict(), config=to_dict(self.cfg), frame=frame,
+                                     suite=suite_signature(self.suite)), frame)
+        self.counters.snapshots_done.append(frame)
+        self.say(f"snapshot at frame {frame}: {self.run_dir / 'snapshots' / f'{frame}.pt'}")
+
+    def save_checkpoint(self) -> None:
+        from .checkpoint import capture_rng
+
+        self.replay.flush()  # commit the episodes that just ended (a new one starts with is_first)
+        # a slot whose episode was only reset (nothing recorded yet) starts that same episode (same
+        # seed, same embodiment) again on resume, as the run would have gone on without the stop
+        episodes = [n - int(first) for n, first in zip(self.slots.episodes, self.collector.is_first)]
+        state = dict(version=CKPT_VERSION, config=to_dict(self.cfg), agent=self.agent.state_dict(),
+                     replay=self.replay.state_dict(), rng=capture_rng(),
+                     counters=dict(vars(self.counters), episodes=episodes))
+        self.ckpt.save(state, self.counters.frames)
 
 
 def seed_action_mode(cfg: Config) -> str:

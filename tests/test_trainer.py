@@ -21,13 +21,13 @@ def fake_checkpoint(run_dir: Path):
 
 def test_resume_refuses_shape_changes_and_notes_safe_ones(tmp_path):
     run = tmp_path / "r"
-    cfg, run_dir, resumed = prepare_run(["preset=small", f"run_dir={run}"], ["phase=pretrain"])
+    cfg, run_dir, resumed = prepare_run(["preset=small", "method=peac", f"run_dir={run}"], ["phase=pretrain"])
     assert not resumed and (run / "config.yaml").exists()
     fake_checkpoint(run)
     with pytest.raises(ConfigError, match=r"model\.rssm\.deter"):
-        prepare_run(["preset=small", f"run_dir={run}", "model.rssm.deter=32"], ["phase=pretrain"])
+        prepare_run(["preset=small", "method=peac", f"run_dir={run}", "model.rssm.deter=32"], ["phase=pretrain"])
     notes = []
-    cfg, _, resumed = prepare_run(["preset=small", f"run_dir={run}", "train.frames=1234"], ["phase=pretrain"],
+    cfg, _, resumed = prepare_run(["preset=small", "method=peac", f"run_dir={run}", "train.frames=1234"], ["phase=pretrain"],
                                   log=notes.append)
     assert resumed and cfg.train.frames == 1234
     assert any("train.frames" in n and "1234" in n for n in notes)
@@ -39,7 +39,7 @@ def test_resume_refuses_shape_changes_and_notes_safe_ones(tmp_path):
 def test_resume_of_a_folder_without_checkpoint_is_an_error(tmp_path):
     with pytest.raises(ConfigError, match="no config.yaml"):
         prepare_run([], resume_dir=str(tmp_path / "nothing"))
-    cfg, run_dir, _ = prepare_run(["preset=small", f"run_dir={tmp_path / 'r'}"], ["phase=pretrain"])
+    cfg, run_dir, _ = prepare_run(["preset=small", "method=peac", f"run_dir={tmp_path / 'r'}"], ["phase=pretrain"])
     with pytest.raises(ConfigError, match="no checkpoint"):
         prepare_run([], resume_dir=str(run_dir))
 

@@ -1,0 +1,225 @@
+"""Learning studies of the state-based DDPG backbone on this CPU (`preset=cpu` of configs/ddpg/preset/).
+
+    python benchmarks/learning_state.py ddpg_walker_stand --seeds 0,1   # DDPG, walker mass 1.0, stand, 100k frames
+    python benchmarks/learning_state.py peac_disc_states                # PEAC pre-training: held-out accuracy of q(e | h)
+    python benchmarks/learning_state.py peac_finetune_run --seeds 0,1,2 # PEAC pre-train -> fine-tune run vs DDPG from scratch
+
+Each study trains through the package's command line (`dreamer_peac.cli.main`); running the same
+command again resumes an unfinished run and re-analyses a finished one (`--analyse` never trains). It
+writes docs/learning/NAME.csv and NAME.png and prints the verdict, the command, the commit and the machine.
+
+Held-out accuracy (peac_disc_states): for each pre-training snapshot, fresh episodes (seeds never used
+in training) on each training embodiment e are collected with the snapshot's exploration policy; every
+step t >= H gives a history h_t = ((o_j, a_j), j = t-H .. t-1) and
+
+    acc = mean_t [argmax_e' q(e' | h_t) == e],   R_CE = mean_t [-log q(e | h_t)]    (chance: 1/N, log N)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import List, Sequence
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from learning import git_commit, machine, read_jsonl, train_run, write_csv  # noqa: E402
+
+COMMON = ["backbone=ddpg", "preset=cpu", "train.threads=1", "logger.progress=false", "logger.tensorboard=false",
+          "suite=walker_mass", "train.log_every=5000"]
+STAND_ID = 2          # walker_mass "mass_1.0"
+STAND_GOAL = 800.0
+
+
+def eval_curve(run: Path, split: str = "train") -> List[tuple]:
+    """[(frame, mean return over the split's embodiments and episodes)] from eval.jsonl."""
+    by = {}
+    for r in read_jsonl(run / "eval.jsonl"):
+        if r["split"] == split:
+            by.setdefault(int(r["frame"]), []).append(r["return_mean"])
+    return [(f, sum(v) / len(v)) for f, v in sorted(by.items())]
+
+
+def plot(path: Path, series, ylabel: str, title: str, hline=None) -> None:
+    """series: [(label, xs, ys, style)] where style = dict(color=..., ls=..., lw=...)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for label, xs, ys, style in series:
+        ax.plot(xs, ys, marker="o", ms=3, label=label, **style)
+    if hline is not None:
+        ax.axhline(hline[0], ls="--", lw=1, color="grey")
+        ax.text(0.01, hline[0], f" {hline[1]}", va="bottom", fontsize=8, color="grey",
+                transform=ax.get_yaxis_transform())
+    ax.set_xlabel("env frames")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report(name: str, verdict: str, argv: Sequence[str], wall_s: float, table: str) -> None:
+    print(f"\n## {name}\n\n**{verdict}**\n")
+    print(f"- command: `python benchmarks/learning_state.py {' '.join(argv)}` (commit {git_commit()})")
+    print(f"- training wall-clock: {wall_s / 60:.1f} min (sum over the runs)")
+    print(f"- machine: {machine()}")
+    print(f"- curve: docs/learning/{name}.csv, docs/learning/{name}.png\n")
+    print(table)
+
+
+# ----------------------------------------------------------------------------------------------
+def ddpg_walker_stand(args, root: Path, docs: Path) -> None:
+    words = COMMON + ["task=stand", f"env.embodiments={STAND_ID}", f"env.eval_embodiments={STAND_ID}",
+                      "train.frames=100000", "train.eval_every=10000", "train.eval_at_start=true"]
+    wall, curves = 0.0, {}
+    for seed in args.seeds:
+        run = root / f"ddpg_walker_stand-s{seed}"
+        if not args.analyse:
+            wall += train_run("train", words + [f"seed={seed}"], run)
+        curves[seed] = eval_curve(run)
+    rows = [dict(seed=s, frame=f, return_mean=r) for s, c in curves.items() for f, r in c]
+    write_csv(docs / "ddpg_walker_stand.csv", rows)
+    plot(docs / "ddpg_walker_stand.png",
+         [(f"seed {s}", [f for f, _ in c], [r for _, r in c], dict(color="C0", ls=["-", "--", ":"][i % 3]))
+          for i, (s, c) in enumerate(curves.items())],
+         "eval return (5 episodes, mean action)", "DDPG from states, walker mass 1.0, stand (preset=cpu)",
+         (STAND_GOAL, f"goal {STAND_GOAL:.0f}"))
+    at100 = [c[-1][1] for c in curves.values() if c and c[-1][0] >= 100_000]
+    ok = len(at100) == len(args.seeds) and min(at100) >= STAND_GOAL
+    verdict = (f"{'PASS' if ok else 'MISS'}: return at 100k frames " +
+               ", ".join(f"seed {s} {c[-1][1]:.0f}" if c else f"seed {s} -" for s, c in curves.items()) +
+               f" (goal >= {STAND_GOAL:.0f} for every seed)")
+    table = "| frame | " + " | ".join(f"seed {s}" for s in curves) + " |\n|---|" + "---|" * len(curves) + "\n"
+    frames = sorted({f for c in curves.values() for f, _ in c})
+    for f in frames:
+        table += f"| {f} | " + " | ".join(f"{dict(c).get(f, float('nan')):.0f}" for c in curves.values()) + " |\n"
+    report("ddpg_walker_stand", verdict, sys.argv[1:], wall, table)
+
+
+def heldout_accuracy(snapshot: Path, episodes: int, seed: int) -> dict:
+    import numpy as np
+    import torch
+
+    from dreamer_peac.analysis.snapshot_eval import load_agent
+    from dreamer_peac.driver import episode_seed, obs_to_torch
+    from dreamer_peac.methods.peac import r_ce
+
+    agent, cfg, suite, make_env, device, _ = load_agent(str(snapshot), device="cpu", precision="fp32")
+    H = cfg.ddpg.history
+    accs, rces = [], []
+    for eid in suite.train_ids:
+        env = make_env(eid)
+        for k in range(episodes):
+            obs, _ = env.reset(seed=episode_seed(seed + 20_000, eid, k))
+            states, actions, state, first, done = [], [], None, True, False
+            while not done:
+                batch = {kk: np.asarray(v)[None] for kk, v in obs.items()}
+                out, state = agent.policy(obs_to_torch(batch, np.array([first]), device), state, "explore")
+                a = out["action"][0].numpy()
+                states.append(obs["state"].copy())
+                actions.append(a.copy())
+                obs, _, term, trunc, _ = env.step(a)
+                first, done = False, term or trunc
+            o = torch.as_tensor(np.stack(states))                 # (T,D): o_j
+            act = torch.as_tensor(np.stack(actions))              # (T,A): a_j taken at o_j
+            idx = torch.arange(H, len(o))[:, None] + torch.arange(-H, 0)[None, :]   # (T-H, H)
+            with torch.no_grad():
+                logits = agent.method.context(o[idx], act[idx])
+            labels = torch.full((len(idx),), eid)
+            accs.append((logits.argmax(-1) == labels).float().mean().item())
+            rces.append(r_ce(logits, labels).mean().item())
+        env.close()
+    return dict(acc=float(np.mean(accs)), r_ce=float(np.mean(rces)), chance=1 / suite.num_train,
+                log_n=float(np.log(suite.num_train)))
+
+
+def peac_disc_states(args, root: Path, docs: Path) -> None:
+    snaps = [10_000, 20_000, 30_000, 50_000]
+    words = COMMON + ["method=peac", f"train.frames={snaps[-1]}", f"train.snapshot_frames={snaps}"]
+    run = root / "peac_disc_states"
+    wall = 0.0 if args.analyse else train_run("pretrain", words + ["seed=0"], run)
+    rows = []
+    for f in snaps:
+        path = run / "snapshots" / f"{f}.pt"
+        if path.exists():
+            rows.append(dict(frame=f, **heldout_accuracy(path, args.episodes, 0)))
+    write_csv(docs / "peac_disc_states.csv", rows)
+    if rows:
+        plot(docs / "peac_disc_states.png", [("held-out accuracy", [r["frame"] for r in rows],
+                                               [r["acc"] for r in rows], dict(color="C1"))],
+             "accuracy of q(e | h) on fresh episodes", "PEAC on DDPG from states, walker_mass (5 masses)",
+             (rows[0]["chance"], "chance 0.2"))
+    last = rows[-1] if rows else None
+    ok = last is not None and last["acc"] >= 2 * last["chance"]
+    verdict = (f"{'PASS' if ok else 'MISS'}: held-out accuracy " +
+               ", ".join(f"{r['acc']:.3f} at {r['frame']}" for r in rows) +
+               f" (chance {1 / 5:.1f}; goal: at least twice chance at the last snapshot)")
+    table = "| frame | accuracy | mean R_CE (log N = 1.609) |\n|---|---|---|\n" + "".join(
+        f"| {r['frame']} | {r['acc']:.3f} | {r['r_ce']:.3f} |\n" for r in rows)
+    report("peac_disc_states", verdict, sys.argv[1:], wall, table)
+
+
+def peac_finetune_run(args, root: Path, docs: Path) -> None:
+    pre_frames = args.pretrain_frames
+    ft = ["task=run", "train.frames=100000", "train.eval_every=10000", "train.eval_episodes=2"]
+    wall, arms = 0.0, {"PEAC fine-tuned": {}, "DDPG from scratch": {}}
+    for seed in args.seeds:
+        pre = root / f"peac_run_pre-s{seed}"
+        if not args.analyse:
+            wall += train_run("pretrain", COMMON + ["method=peac", f"train.frames={pre_frames}",
+                                                   f"train.snapshot_frames=[{pre_frames}]", f"seed={seed}"], pre)
+        ftr, scr = root / f"peac_run_ft-s{seed}", root / f"ddpg_run_scratch-s{seed}"
+        if not args.analyse:
+            wall += train_run("finetune", [f"snapshot={pre / 'snapshots' / f'{pre_frames}.pt'}", *ft,
+                                           "train.threads=1", "logger.progress=false", "logger.tensorboard=false"], ftr)
+            wall += train_run("train", COMMON + ft + [f"seed={seed}"], scr)
+        arms["PEAC fine-tuned"][seed] = eval_curve(ftr)
+        arms["DDPG from scratch"][seed] = eval_curve(scr)
+    rows = [dict(arm=a, seed=s, frame=f, return_mean=r) for a, d in arms.items() for s, c in d.items() for f, r in c]
+    write_csv(docs / "peac_finetune_run.csv", rows)
+    series = []
+    for ai, (a, d) in enumerate(arms.items()):
+        for si, (s, c) in enumerate(d.items()):
+            series.append((f"{a} s{s}", [f for f, _ in c], [r for _, r in c],
+                           dict(color=f"C{ai}", ls=["--", ":", "-."][si % 3], lw=0.8, alpha=0.6)))
+        frames = sorted(set.intersection(*[{f for f, _ in c} for c in d.values()])) if d else []
+        mean = [sum(dict(c)[f] for c in d.values()) / len(d) for f in frames]
+        series.append((f"{a} mean", frames, mean, dict(color=f"C{ai}", ls="-", lw=2)))
+    plot(docs / "peac_finetune_run.png", series, "eval return, training embodiments",
+         "walker_mass run: PEAC pre-trained vs DDPG from scratch (preset=cpu)")
+    finals = {a: [c[-1][1] for c in d.values() if c] for a, d in arms.items()}
+    verdict = "; ".join(f"{a}: {sum(v) / len(v):.1f} at the last eval ({', '.join(f'{x:.0f}' for x in v)})"
+                        for a, v in finals.items() if v)
+    report("peac_finetune_run", verdict, sys.argv[1:], wall, "")
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("study", choices=["ddpg_walker_stand", "peac_disc_states", "peac_finetune_run"])
+    p.add_argument("--seeds", default="0,1", type=lambda s: [int(x) for x in s.split(",")])
+    p.add_argument("--root", default=str(ROOT / "runs" / "learning_state"))
+    p.add_argument("--docs", default=str(ROOT / "docs" / "learning"))
+    p.add_argument("--episodes", type=int, default=2, help="held-out episodes per embodiment (peac_disc_states)")
+    p.add_argument("--pretrain-frames", type=int, default=100_000, help="peac_finetune_run pre-training frames")
+    p.add_argument("--analyse", action="store_true", help="only analyse the run folders; never train")
+    args = p.parse_args(argv)
+    root, docs = Path(args.root), Path(args.docs)
+    root.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    globals()[args.study](args, root, docs)
+    print(f"\n(study script wall-clock {(time.time() - t0) / 60:.1f} min)")
+
+
+if __name__ == "__main__":
+    main()
