@@ -63,13 +63,19 @@ def describe(cls: Type[Method]) -> Dict[str, str]:
 
 
 def describe_methods() -> List[str]:
-    """One line per registered method: name, paper name, group, what it is, and its reference."""
-    rows = [describe(cls) for cls in METHODS.values()]
-    w_name = max(len(r["name"]) for r in rows)
-    w_paper = max(len(r["paper_name"]) for r in rows)
-    w_group = max(len(r["group"]) for r in rows)
-    return [f"{r['name']:<{w_name}}  {r['paper_name']:<{w_paper}}  {r['group']:<{w_group}}  "
-            f"{r['summary']} ({r['reference']})" for r in rows]
+    """One line per registered method (on any backbone): name, paper name, group, the backbones it runs
+    on, what it is, and its reference."""
+    from ..backbones import BACKBONES, methods_of
+
+    classes: Dict[str, Type] = {}
+    for backbone in BACKBONES:
+        for name, cls in methods_of(backbone).items():
+            classes.setdefault(name, cls)
+    rows = [dict(describe(cls), backbones=",".join(b for b in BACKBONES if cls.name in methods_of(b)))
+            for cls in classes.values()]
+    w = {k: max(len(r[k]) for r in rows) for k in ("name", "paper_name", "group", "backbones")}
+    return [f"{r['name']:<{w['name']}}  {r['paper_name']:<{w['paper_name']}}  {r['group']:<{w['group']}}  "
+            f"{r['backbones']:<{w['backbones']}}  {r['summary']} ({r['reference']})" for r in rows]
 
 
 def make_method(cfg, feat_dim: int, act_dim: int, num_embodiments: int) -> Method:
