@@ -38,11 +38,21 @@ class NonFiniteLossError(RuntimeError):
 
 
 def state_methods() -> Dict[str, type]:
-    """The methods of the ddpg backbone: name -> StateMethod class."""
+    """The methods of the ddpg backbone: name -> class, every `StateMethod` subclass in dreamer_peac/methods/
+    that sets its own `name` (a method file registers its DDPG adapter by defining it; base classes that
+    only share code define no name of their own)."""
+    from . import methods  # noqa: F401  (imports every method module, and so every adapter)
     from .ddpg.method import StateMethod
-    from .methods.peac import PEACState
 
-    return {cls.name: cls for cls in (StateMethod, PEACState)}
+    out, todo = {StateMethod.name: StateMethod}, list(StateMethod.__subclasses__())
+    while todo:
+        cls = todo.pop(0)
+        todo += cls.__subclasses__()
+        if "name" in vars(cls):
+            if cls.name in out and out[cls.name] is not cls:
+                raise RuntimeError(f"two DDPG methods are named {cls.name!r}: {out[cls.name]} and {cls}")
+            out[cls.name] = cls
+    return out
 
 
 def methods_of(backbone: str) -> Dict[str, type]:
