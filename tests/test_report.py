@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from dreamer_peac.analysis import report as R
+from dreamer_peac.analysis import scores as S
 
 EXPERTS = {"experts": {"walker_mass": {"stand": 1000.0, "walk": {"return": 500.0, "source": "test"}},
                        "quadruped_mass": {"jump": 800.0}}}
@@ -131,14 +132,139 @@ def test_tables_and_aggregates_equal_hand_computed(runs, experts_file, tmp_path)
 
 
 def test_best_frame_option(runs, experts_file, tmp_path):
+    """--best is chosen per group of seeds on the seed-mean training curve, not per run (lbs/stand seed 0's
+    own training peak at 10000, +1000, is outvoted by the other seeds: the group's seed mean peaks at 20000)."""
     scores_final = R.score_frame(R.load_runs(runs).runs, use_best=False)
     scores_best = R.score_frame(R.load_runs(runs).runs, use_best=True)
     pick = lambda df: df[(df.method == "lbs") & (df.task == "stand") & (df.seed == 0) & (df.split == "train")].iloc[0]
     assert pick(scores_final)["frame"] == 20000 and pick(scores_final)["return"] == pytest.approx(final_train("lbs", "stand", 0))
-    assert pick(scores_best)["frame"] == 10000 and pick(scores_best)["return"] == pytest.approx(300.0 + 1000.0)
-    # other runs are unchanged by --best (their final frame is their best)
-    other = lambda df: df[(df.method == "peac_lbs") & (df.split == "train")]["return"].to_numpy()
-    np.testing.assert_allclose(other(scores_final), other(scores_best))
+    # seed mean at 10000: 300 + 1000 / 4 = 550; at 20000: 600 + 10 * 1.5 + 10 = 625
+    assert pick(scores_best)["frame"] == 20000 and pick(scores_best)["return"] == pytest.approx(final_train("lbs", "stand", 0))
+    assert set(scores_final["score"]) == {"final"} and set(scores_best["score"]) == {"best"}
+    np.testing.assert_allclose(scores_final.sort_values(["method", "task", "seed", "split"])["return"],
+                               scores_best.sort_values(["method", "task", "seed", "split"])["return"])
+
+
+# ---- the best policy: chosen on the training embodiments' seed mean, read at that frame on both splits -----
+FRAMES = (0, 10000, 20000, 30000)
+# training curves of 3 seeds (per-seed peaks at 10000, 20000, 20000; seed mean peaks at 20000) and unseen
+# curves that peak at 30000, the final frame: the unseen number must still be read at 20000
+TRAIN = {0: (100.0, 500.0, 300.0, 200.0), 1: (100.0, 200.0, 450.0, 200.0), 2: (100.0, 250.0, 400.0, 300.0)}
+UNSEEN = {0: (10.0, 20.0, 30.0, 900.0), 1: (11.0, 21.0, 31.0, 901.0), 2: (12.0, 22.0, 32.0, 902.0)}
+
+
+def curve_run(root, name, method, seed, train, unseen, task="stand", variant="official", backbone=None):
+    """A run with two training embodiments (return v - 5 and v + 5: mean v) and one unseen one."""
+    ident = dict(method=method, suite="walker_mass", task=task, seed=seed, phase="finetune")
+    records = []
+    for f, tv, uv in zip(FRAMES, train, unseen):
+        records += [rec(f, 0, "train", tv - 5.0, **ident), rec(f, 1, "train", tv + 5.0, **ident),
+                    rec(f, 2, "unseen", uv, **ident)]
+    cfg = {"phase": "finetune", "seed": seed, "method": {"name": method}, "protocol": {"variant": variant},
+           "env": {"suite": "walker_mass", "task": task}}
+    if backbone is not None:
+        cfg["backbone"] = backbone
+    return write_run(root, name, records, config=cfg)
+
+
+def best_rows(scores, method="peac_lbs", variant="official", task="stand"):
+    d = scores[(scores.method == method) & (scores.variant == variant) & (scores.task == task)]
+    return {split: d[d.split == split].sort_values("seed") for split in ("train", "unseen")}
+
+
+def test_best_is_the_seed_mean_training_argmax_and_unseen_is_read_there(tmp_path, experts_file):
+    root = tmp_path / "runs"
+    for seed in TRAIN:
+        curve_run(root, f"s{seed}", "peac_lbs", seed, TRAIN[seed], UNSEEN[seed])
+    loaded = R.load_runs(root)
+    rows = best_rows(R.score_frame(loaded.runs, use_best=True))
+    assert list(rows["train"]["frame"]) == [20000] * 3 and list(rows["unseen"]["frame"]) == [20000] * 3
+    np.testing.assert_allclose(rows["train"]["return"], [TRAIN[s][2] for s in TRAIN])      # seed 0: 300, not 500
+    np.testing.assert_allclose(rows["unseen"]["return"], [UNSEEN[s][2] for s in UNSEEN])   # 30-32, not 900-902
+    best, selection = S.best_scores(loaded.runs)
+    assert len(selection) == 1
+    sel = selection.iloc[0]
+    assert sel["frame"] == 20000 and sel["n_seeds"] == 3 and sel["n_candidate_frames"] == 4
+    assert sel["train_seed_mean"] == pytest.approx(np.mean([TRAIN[s][2] for s in TRAIN]))
+    # the unseen returns take no part in the choice: any other unseen curves give the same frame
+    root2 = tmp_path / "runs2"
+    for seed in TRAIN:
+        curve_run(root2, f"s{seed}", "peac_lbs", seed, TRAIN[seed], (5000.0, 1.0, 0.0, 2.0))
+    best2, selection2 = S.best_scores(R.load_runs(root2).runs)
+    assert selection2.iloc[0]["frame"] == 20000
+    np.testing.assert_allclose(best_rows(best2)["unseen"]["return"], [0.0] * 3)
+    # the last scores stay as they were: the final frame of each run
+    final = S.final_scores(loaded.runs)
+    rows = best_rows(final)
+    assert set(rows["train"]["frame"]) == {30000}
+    np.testing.assert_allclose(rows["unseen"]["return"], [UNSEEN[s][3] for s in UNSEEN])
+
+
+def test_best_groups_by_method_variant_task_and_backbone(tmp_path):
+    root = tmp_path / "runs"
+    for seed in TRAIN:
+        curve_run(root, f"off-{seed}", "peac_lbs", seed, TRAIN[seed], UNSEEN[seed])
+        # the symmetric variant of the same method peaks at 10000: its own choice, not pooled
+        curve_run(root, f"sym-{seed}", "peac_lbs", seed, (0.0, 800.0 + seed, 100.0, 100.0), UNSEEN[seed],
+                  variant="symmetric")
+        # another task of the same arm peaks at the final frame
+        curve_run(root, f"walk-{seed}", "peac_lbs", seed, (0.0, 1.0, 2.0, 3.0 + seed), UNSEEN[seed], task="walk")
+        # the same method name on another backbone (read from config.yaml): its own rows and choice
+        curve_run(root, f"ddpg-{seed}", "peac_lbs", seed, (0.0, 0.0, 0.0, 0.0), (9.0, 8.0, 7.0, 6.0),
+                  backbone="ddpg")
+    loaded = R.load_runs(root)
+    assert loaded.skipped == [] and len(loaded.runs) == 12                  # no duplicates across backbones
+    best, selection = S.best_scores(loaded.runs)
+    frames = {(r.variant, r.task): r.frame for r in selection.itertuples()}
+    assert frames == {("official", "stand"): 20000, ("symmetric", "stand"): 10000, ("official", "walk"): 30000,
+                      ("ddpg/official", "stand"): 0}                        # a tie: the earliest frame
+    np.testing.assert_allclose(best_rows(best, variant="symmetric")["unseen"]["return"],
+                               [UNSEEN[s][1] for s in UNSEEN])
+    np.testing.assert_allclose(best_rows(best, variant="ddpg/official")["unseen"]["return"], [9.0] * 3)
+
+
+def test_best_uses_only_frames_every_seed_has(tmp_path):
+    root = tmp_path / "runs"
+    for seed in TRAIN:
+        curve_run(root, f"s{seed}", "peac_lbs", seed, TRAIN[seed], UNSEEN[seed])
+    # seed 2 stops before 20000 (its records at 20000 and 30000 removed): the choice is over 0 and 10000
+    path = root / "s2" / "eval.jsonl"
+    kept = [line for line in path.read_text().splitlines() if json.loads(line)["frame"] < 20000]
+    path.write_text("\n".join(kept) + "\n")
+    warn = []
+    best, selection = S.best_scores(R.load_runs(root).runs, warn)
+    assert selection.iloc[0]["frame"] == 10000 and selection.iloc[0]["n_candidate_frames"] == 2
+    assert any("not complete for every seed" in w for w in warn)
+    np.testing.assert_allclose(best_rows(best)["unseen"]["return"], [UNSEEN[s][1] for s in UNSEEN])
+
+
+def test_report_best_writes_both_scores_and_states_the_rule(tmp_path, experts_file):
+    root = tmp_path / "runs"
+    for seed in TRAIN:
+        curve_run(root, f"s{seed}", "peac_lbs", seed, TRAIN[seed], UNSEEN[seed])
+    out = tmp_path / "out"
+    summary = R.run_report(root, out, experts_file, use_best=True, reps=50, log=lambda s: None)
+    last_unseen = pd.read_csv(out / "tables" / "per_task_unseen.csv", index_col="method")
+    best_unseen = pd.read_csv(out / "best" / "tables" / "per_task_unseen.csv", index_col="method")
+    best_train = pd.read_csv(out / "best" / "tables" / "per_task_train.csv", index_col="method")
+    assert last_unseen.loc["peac_lbs", "walker_mass/stand"] == pytest.approx(np.mean([UNSEEN[s][3] for s in UNSEEN]))
+    assert best_unseen.loc["peac_lbs", "walker_mass/stand"] == pytest.approx(np.mean([UNSEEN[s][2] for s in UNSEEN]))
+    assert best_train.loc["peac_lbs", "walker_mass/stand"] == pytest.approx(np.mean([TRAIN[s][2] for s in TRAIN]))
+    sel = pd.read_csv(out / "best" / "selection.csv")
+    assert list(sel["frame"]) == [20000] and summary["best_selection"][0]["frame"] == 20000
+    agg = pd.read_csv(out / "best" / "aggregates.csv")
+    mean = agg[(agg.split == "unseen") & (agg.metric == "Mean")].set_index("method")
+    assert mean.loc["peac_lbs", "value"] == pytest.approx(np.mean([UNSEEN[s][2] for s in UNSEEN]) / 1000.0)
+    assert (out / "best" / "figures" / "aggregate_unseen.png").is_file()
+    md = (out / "report.md").read_text()
+    assert "seed-mean return on the training embodiments" in md and "Unseen returns never take part" in md
+    assert md.index("# Last scores") < md.index("# Best scores")
+    assert "## Per-task last return, unseen embodiments" in md and "## Per-task best return, unseen embodiments" in md
+    assert "| PEAC-LBS | official | walker_mass/stand | 20000 |" in md
+    # without --best: the last scores only, and the header says how to get the best ones
+    out2 = tmp_path / "out2"
+    R.run_report(root, out2, experts_file, reps=50, log=lambda s: None)
+    assert not (out2 / "best").exists() and "--best" in (out2 / "report.md").read_text()
 
 
 def test_bad_input_is_reported_and_skipped(tmp_path, experts_file):

@@ -4,17 +4,24 @@
 
 This module only ties the parts together; each part is its own module:
   runs.py        every eval.jsonl below RUNS_DIR (docs/contracts.md), the run's identity and its
-                 protocol variant (config.yaml `protocol.variant`; "unknown" for runs that predate it)
+                 protocol variant (config.yaml `protocol.variant`; "unknown" for runs that predate it;
+                 `<backbone>/<variant>` for a backbone other than the Dreamer)
   experts.py     expert returns (configs/experts.yaml or --experts), the normalisation denominators
-  scores.py      run scores (final or --best complete eval frame, mean over a split's embodiments),
-                 normalised scores, seed-aggregated curves
+  scores.py      run scores (last, and with --best the best frame of each group of seeds, chosen on
+                 the training embodiments only), normalised scores, seed-aggregated curves
   layout.py      the paper's row order and groups (skill discovery, exploration, other) and column order
   tables.py      per-task and per-suite tables      aggregates.py  rliable metrics with bootstrap CIs
   figures.py     aggregate and curve figures
 
 A table row is an arm, (method, protocol variant): runs of different variants are never pooled.
 
-Outputs (under OUT)
+Two scores per run and split (scores.py):
+  last  the mean over the split's embodiments at the run's final complete eval frame (always written)
+  best  (--best) per (method, variant, suite, task): the eval frame of the highest seed-mean return on
+        the TRAINING embodiments; every seed's training and unseen returns at that same frame (the
+        official scripts' rule; unseen returns never take part in the choice)
+
+Outputs (under OUT; the last scores)
   tables/per_task_{train,unseen}.{md,csv}   arms x (suite/task) mean over seeds + normalised average
   tables/per_suite_{train,unseen}.{md,csv}  arms x suite mean +- std over all (task, seed) runs (the
                                             layout of the paper's generalisation table)
@@ -24,6 +31,9 @@ Outputs (under OUT)
   figures/aggregate_<split>[_raw_<suite>].png  rliable interval-estimate figure
   curves/<suite>__<task>.png, curves/curves.csv  eval return vs fine-tuning frames, seed bands
   report.md, report.json                    index, warnings and everything skipped (with the reason)
+  best/ (--best)                            tables/, aggregates.{md,csv} and figures/ as above at the best
+                                            frame, and selection.csv (per group: the frame, the seed-mean
+                                            training return there, the seeds, the candidate frames)
 
 Aggregates: normalised scores over the (suite, task) columns every arm has (columns only some arms have
 are left out with a warning: a comparison over different task sets is not a comparison). Tasks without
@@ -34,20 +44,39 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Callable, List, Optional, Sequence
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import pandas as pd
 
 from .aggregates import aggregate_frame, aggregate_metrics, aggregates_markdown, score_matrices
 from .experts import DEFAULT_EXPERTS, Experts, load_experts
 from .figures import plot_aggregates, plot_curves
-from .layout import task_label, task_slug
+from .layout import arm_sort_key, display_name, task_label, task_slug, task_sort_key
 from .runs import SPLITS, ReportError, load_runs
-from .scores import curve_frame, normalise, score_frame
+from .scores import best_scores, curve_frame, final_scores, normalise, score_frame
 from .tables import arm_markdown, per_suite_table, per_task_table
 
 __all__ = ["run_report", "report_main", "build_parser", "ReportError", "load_runs", "load_experts",
            "score_frame"]
+
+
+LAST_RULE = ("'last' = each run's mean return over the split's embodiments at its final complete eval frame.")
+BEST_RULE = ("'best' = per (method, variant, suite, task), the eval frame with the highest seed-mean return on "
+             "the training embodiments (over the frames every seed has; the earliest on a tie); each seed's "
+             "training and unseen returns are taken at that same frame. Unseen returns never take part in the "
+             "choice (the rule of the official scripts).")
+
+
+def selection_markdown(selection: pd.DataFrame) -> str:
+    """The best frame of each group of seeds, as a Markdown table."""
+    if selection.empty:
+        return "none\n"
+    head = "| method | variant | task | best frame | seed-mean train return | seeds | candidate frames |\n"
+    head += "|---|---|---|---:|---:|---|---:|\n"
+    rows = sorted(selection.itertuples(), key=lambda r: (arm_sort_key((r.method, r.variant)),
+                                                         task_sort_key((r.suite, r.task))))
+    return head + "".join(f"| {display_name(r.method)} | {r.variant} | {task_label(r.suite, r.task)} | {r.frame} | "
+                          f"{r.train_seed_mean:.1f} | {r.seeds} | {r.n_candidate_frames} |\n" for r in rows)
 
 
 def _expert_warnings(scores: pd.DataFrame, experts: Experts, missing) -> List[str]:
@@ -74,10 +103,13 @@ def _write(path: Path, written: List[str], text: Optional[str] = None, frame: Op
     return path
 
 
-def write_tables(scores: pd.DataFrame, tables: Path, use_best: bool, written: List[str]) -> List[str]:
-    """tables/*.csv and *.md; returns the Markdown sections for report.md."""
+SCORE_TITLES = {"final": "last", "best": "best"}
+
+
+def write_tables(scores: pd.DataFrame, tables: Path, which: str, written: List[str]) -> List[str]:
+    """tables/*.csv and *.md of one score ("final" or "best"); returns the Markdown sections for report.md."""
     tables.mkdir(parents=True, exist_ok=True)
-    which = "best" if use_best else "final"
+    name = SCORE_TITLES[which]
     md, longs = [], []
     if len(scores):
         _write(tables / "run_scores.csv", written, frame=scores)
@@ -87,13 +119,13 @@ def write_tables(scores: pd.DataFrame, tables: Path, use_best: bool, written: Li
             continue
         longs.append(long)
         _write(tables / f"per_task_{split}.csv", written, frame=wide, index=True)
-        text = (f"## Per-task {which} return, {split} embodiments (mean over seeds)\n\n" +
+        text = (f"## Per-task {name} return, {split} embodiments (mean over seeds)\n\n" +
                 arm_markdown(wide, bold_max=[c for c in wide.columns if c != "n_normalised_tasks"],
                              digits={"Normalised average": 2, "n_normalised_tasks": 0}))
         _write(tables / f"per_task_{split}.md", written, text)
         suite_tab = per_suite_table(scores, split)
         _write(tables / f"per_suite_{split}.csv", written, frame=suite_tab.attrs["long"])
-        suite_text = (f"## Per-suite {which} return, {split} embodiments (mean +- std over all tasks and seeds)\n\n" +
+        suite_text = (f"## Per-suite {name} return, {split} embodiments (mean +- std over all tasks and seeds)\n\n" +
                       arm_markdown(suite_tab))
         _write(tables / f"per_suite_{split}.md", written, suite_text)
         md += [text, suite_text]
@@ -103,7 +135,7 @@ def write_tables(scores: pd.DataFrame, tables: Path, use_best: bool, written: Li
 
 
 def write_aggregates(scores: pd.DataFrame, out: Path, reps: int, seed: int, warn: List[str],
-                     written: List[str]) -> Optional[pd.DataFrame]:
+                     written: List[str], which: str = "final") -> Optional[pd.DataFrame]:
     """Normalised aggregates over tasks with experts, raw ones per suite for the others; figures too."""
     aggs = []
     for split in SPLITS:
@@ -117,7 +149,7 @@ def write_aggregates(scores: pd.DataFrame, out: Path, reps: int, seed: int, warn
             points, cis = aggregate_metrics(mats, reps=reps, seed=seed, raw=is_raw)
             aggs.append(aggregate_frame(points, cis, mats, split, group))
             name = f"aggregate_{split}" + ("" if not is_raw else f"_raw_{group.split(':', 1)[1]}")
-            title = (f"{split} embodiments, {group}: {len(tasks)} task(s), "
+            title = (f"{SCORE_TITLES[which]} scores, {split} embodiments, {group}: {len(tasks)} task(s), "
                      f"{next(iter(mats.values())).shape[0]} run(s) per task")
             try:
                 written.append(str(plot_aggregates(points, cis, out / "figures" / f"{name}.png", title, raw=is_raw)))
@@ -128,6 +160,20 @@ def write_aggregates(scores: pd.DataFrame, out: Path, reps: int, seed: int, warn
     agg = pd.concat(aggs, ignore_index=True)
     _write(out / "aggregates.csv", written, frame=agg)
     return agg
+
+
+def write_score_set(scores: pd.DataFrame, out: Path, which: str, reps: int, seed: int, warn: List[str],
+                    written: List[str]) -> Tuple[List[str], Optional[pd.DataFrame]]:
+    """Tables and aggregates of one score ("final" under OUT, "best" under OUT/best): (Markdown, aggregates)."""
+    out.mkdir(parents=True, exist_ok=True)
+    md = write_tables(scores, out / "tables", which, written)
+    agg = write_aggregates(scores, out, reps, seed, warn, written, which)
+    if agg is not None:
+        lines = aggregates_markdown(agg)
+        lines[0] = lines[0].replace("## Aggregate metrics", f"## Aggregate metrics, {SCORE_TITLES[which]} scores", 1)
+        _write(out / "aggregates.md", written, "\n".join(lines))
+        md += lines
+    return md, agg
 
 
 def write_curves(runs, cdir: Path, warn: List[str], written: List[str]) -> None:
@@ -147,8 +193,10 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
                log: Callable[[str], None] = print, phases: Sequence[str] = ("finetune",), seed: int = 0) -> dict:
     """Read every fine-tuning run below runs_dir and write tables, aggregates and curves to out_dir.
 
+    use_best: also the best-frame scores (module doc) under out_dir/best/, beside the last ones.
     Returns a summary dict: runs_found, runs_used, methods, variants, tasks, written (paths), skipped
-    ({path, reason}), skipped_lines ({path, line, reason}), warnings, aggregates (rows as dicts).
+    ({path, reason}), skipped_lines ({path, line, reason}), warnings, aggregates (rows as dicts, last
+    scores); with use_best also best_rule (text), best_selection and aggregates_best (rows as dicts).
     Never raises for bad runs; raises ReportError for an unusable runs folder or experts file.
     """
     runs_dir = Path(runs_dir)
@@ -159,7 +207,7 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
     written: List[str] = []
     out.mkdir(parents=True, exist_ok=True)
 
-    scores, missing = normalise(score_frame(loaded.runs, use_best, warn), experts)
+    scores, missing = normalise(final_scores(loaded.runs, warn), experts)
     warn += _expert_warnings(scores, experts, missing)
     summary = dict(runs_dir=str(runs_dir), out_dir=str(out), experts=str(experts.path), use_best=use_best,
                    runs_found=loaded.found, runs_used=len(loaded.runs),
@@ -167,22 +215,36 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
                    variants=sorted(scores["variant"].unique().tolist()),
                    tasks=sorted({task_label(s, t) for s, t in zip(scores["suite"], scores["task"])}),
                    written=written, skipped=loaded.skipped, skipped_lines=loaded.skipped_lines, warnings=warn,
-                   aggregates=[])
+                   aggregates=[], best_rule=BEST_RULE if use_best else None, best_selection=[],
+                   aggregates_best=[])
 
     md: List[str] = [f"# Report: {runs_dir}\n",
-                     f"Runs used: {len(loaded.runs)} of {loaded.found} found. Score per run: mean over the split's "
-                     f"embodiments at the {'best' if use_best else 'final'} eval frame. Experts: {experts.path}. "
-                     f"Variant: the run's protocol.variant (config.yaml; 'unknown' where the run predates it).\n"]
-    md += write_tables(scores, out / "tables", use_best, written)
-    agg = write_aggregates(scores, out, reps, seed, warn, written)
+                     f"Runs used: {len(loaded.runs)} of {loaded.found} found. Experts: {experts.path}. "
+                     f"Variant: the run's protocol.variant (config.yaml; 'unknown' where the run predates it), "
+                     f"prefixed by its backbone where that is not the Dreamer (e.g. ddpg/official).\n",
+                     f"Scores: {LAST_RULE}" + (f" {BEST_RULE}" if use_best else
+                                               " (`--best` adds the best-frame scores under best/.)") + "\n"]
+    if use_best:
+        md.append("# Last scores\n")
+    sec, agg = write_score_set(scores, out, "final", reps, seed, warn, written)
+    md += sec
     if agg is not None:
-        lines = aggregates_markdown(agg)
-        _write(out / "aggregates.md", written, "\n".join(lines))
-        md += lines
         summary["aggregates"] = agg.to_dict(orient="records")
+    if use_best:
+        best, selection = best_scores(loaded.runs, warn)
+        best, _ = normalise(best, experts)
+        (out / "best").mkdir(parents=True, exist_ok=True)
+        _write(out / "best" / "selection.csv", written, frame=selection)
+        summary["best_selection"] = selection.to_dict(orient="records")
+        md += ["# Best scores\n", BEST_RULE + "\n", "## Selected frames\n\n" + selection_markdown(selection)]
+        sec, agg_best = write_score_set(best, out / "best", "best", reps, seed, warn, written)
+        md += sec
+        if agg_best is not None:
+            summary["aggregates_best"] = agg_best.to_dict(orient="records")
     write_curves(loaded.runs, out / "curves", warn, written)
 
-    md.append("## Figures\n\n" + "".join(f"- {Path(w).relative_to(out)}\n" for w in written if w.endswith(".png")))
+    md.append("# Index\n\n## Figures\n\n" +
+              "".join(f"- {Path(w).relative_to(out)}\n" for w in written if w.endswith(".png")))
     md.append("\n## Warnings\n\n" + ("".join(f"- {w}\n" for w in warn) or "none\n"))
     md.append("\n## Skipped runs\n\n" + ("".join(f"- {s['path']}: {s['reason']}\n" for s in loaded.skipped) or "none\n"))
     md.append("\n## Skipped lines\n\n" + ("".join(f"- {s['path']}:{s['line']}: {s['reason']}\n"
@@ -207,7 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs_dir", metavar="RUNS_DIR", help="folder searched recursively for run folders with eval.jsonl")
     p.add_argument("--out", default=None, help="output folder (default: RUNS_DIR/report)")
     p.add_argument("--experts", default=None, help=f"expert returns YAML (default: {DEFAULT_EXPERTS})")
-    p.add_argument("--best", action="store_true", help="score each run at its best eval frame instead of its last")
+    p.add_argument("--best", action="store_true",
+                   help="also score the runs at the best eval frame of each group of seeds, chosen on the seed-mean "
+                        "training return (written under OUT/best/, beside the last-frame scores)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
     p.add_argument("--phases", default="finetune",
                    help="comma-separated run phases to report (default: finetune; e.g. finetune,train)")

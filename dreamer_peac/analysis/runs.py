@@ -5,6 +5,12 @@ them, from the run's ``config.yaml`` (``method.name``, ``env.suite``, ``env.task
 The protocol variant (``protocol.variant``: ``official`` or ``symmetric``, issue 9) is read from
 config.yaml only. A run whose config.yaml has no such key (or no config.yaml at all) predates the key
 and is labelled ``unknown``: nothing says which fine-tuning rules it ran under.
+
+The backbone (config.yaml ``backbone``; absent: ``dreamer``, the only one before the key) is read the same
+way. A method name can exist on several backbones (``peac`` on the Dreamer and on DDPG), so the runs of a
+backbone other than the Dreamer carry it in their variant label, ``<backbone>/<variant>`` (e.g.
+``ddpg/official``): they get their own rows and are never pooled with, or taken for duplicates of, the
+Dreamer's runs. Nothing else in the report depends on the backbone.
 """
 from __future__ import annotations
 
@@ -23,6 +29,7 @@ REQUIRED_FIELDS = ("frame", "embodiment_id", "split", "return_mean")
 ID_FIELDS = ("method", "suite", "task", "seed")
 VARIANTS = ("official", "symmetric", "unknown")
 UNKNOWN_VARIANT = "unknown"
+DEFAULT_BACKBONE = "dreamer"
 PRUNE_DIRS = {"replay", "checkpoints", "snapshots", "tensorboard", "tb", "wandb", "__pycache__"}
 
 
@@ -108,7 +115,7 @@ def read_eval_jsonl(path: Path) -> Tuple[List[dict], List[Tuple[int, str]]]:
 
 def read_config(run_dir: Path) -> dict:
     """The identifying keys of a run's config.yaml (plain YAML read; {} if absent or unreadable):
-    method, suite, task, seed, phase and variant, each only where the file has it."""
+    method, suite, task, seed, phase, variant and backbone, each only where the file has it."""
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         return {}
@@ -128,7 +135,14 @@ def read_config(run_dir: Path) -> dict:
         out["seed"] = data["seed"]
     if data.get("phase") is not None:
         out["phase"] = str(data["phase"])
+    if data.get("backbone") is not None:
+        out["backbone"] = str(data["backbone"])
     return out
+
+
+def variant_label(variant: str, backbone: str) -> str:
+    """The arm's variant label: the protocol variant, prefixed by the backbone unless it is the Dreamer."""
+    return variant if backbone == DEFAULT_BACKBONE else f"{backbone}/{variant}"
 
 
 def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
@@ -185,7 +199,8 @@ def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
     if len(df) < n:
         warn.append(f"{run_dir}: {n - len(df)} repeated (frame, embodiment) record(s); kept the last of each")
     return Run(path=run_dir, method=ident["method"], suite=ident["suite"], task=ident["task"], seed=seed,
-               phase=ident.get("phase", "finetune"), records=df, variant=cfg.get("variant", UNKNOWN_VARIANT))
+               phase=ident.get("phase", "finetune"), records=df,
+               variant=variant_label(cfg.get("variant", UNKNOWN_VARIANT), cfg.get("backbone", DEFAULT_BACKBONE)))
 
 
 def find_run_dirs(runs_dir: Path) -> List[Path]:
@@ -206,7 +221,7 @@ def variant_warnings(runs: Sequence[Run]) -> List[str]:
     if len(variants) > 1:
         out.append(f"the runs come from protocol variants {variants}: each (method, variant) has its own "
                    f"rows and aggregates; runs of different variants are never pooled into one number")
-    unknown = [r for r in runs if r.variant == UNKNOWN_VARIANT]
+    unknown = [r for r in runs if r.variant.split("/")[-1] == UNKNOWN_VARIANT]
     if unknown:
         out.append(f"{len(unknown)} run(s) have no protocol.variant in config.yaml (they predate the key, e.g. "
                    f"{unknown[0].path}); they are labelled '{UNKNOWN_VARIANT}'")
