@@ -154,3 +154,25 @@ def test_collect_features_with_the_real_agent():
     deter, _, _ = T.collect_features(agent, lambda eid, seed: Env64(eid, length=6), [0], 1, 3, True, "cpu")
     assert feats.shape[0] == 12 and labels.tolist() == [0] * 6 + [1] * 6 and np.isfinite(feats).all()
     assert deter.shape[0] == 3 and deter.shape[1] < feats.shape[1]
+
+
+def test_tsne_snapshot_prints_the_summary_line_and_the_paths(tmp_path, monkeypatch, capsys):
+    """`dreamer-peac tsne` ends with the summary line and the written paths; the numbers stay in the JSON
+    file, not printed as a Python dict."""
+    from types import SimpleNamespace
+
+    from dreamer_peac.analysis import snapshot_eval as SE
+
+    suite = SimpleNamespace(name="fake_suite", embodiment=lambda eid: SimpleNamespace(name=f"emb{eid}"))
+    cfg = SimpleNamespace(seed=0, method=SimpleNamespace(name="fake"))
+    monkeypatch.setattr(SE, "_open", lambda *a, **k: (FakeAgent(), cfg, suite, lambda eid: FakeEnv(eid, length=15),
+                                                      torch.device("cpu"), {}, [0, 4, 9]))
+    monkeypatch.setattr(T, "embed", lambda feats, **k: np.asarray(feats, dtype=np.float64)[:, :2]
+                        + np.random.default_rng(0).normal(0, 1e-3, (len(feats), 2)))
+    res = SE.tsne_snapshot("unused.pt", embodiments="unseen", episodes=2, out_dir=str(tmp_path / "ts"))
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("t-SNE: 90 states, 3 embodiments; 5-NN accuracy")
+    assert lines[1] == f"wrote {res['png']}, {res['csv']} and {res['json']} (every number above and the settings)"
+    assert not any(line.lstrip().startswith("{") or "'knn_accuracy'" in line for line in lines)
+    assert Path(res["json"]).is_file()

@@ -98,5 +98,4 @@ def tsne_snapshot(path: str, embodiments: str = "unseen", episodes: int = 2, out
     names = {eid: suite.embodiment(eid).name for eid in ids}
     result = tsne_from_features(feats, labels, names, meta, out, perplexity=perplexity, seed=cfg.seed,
                                 title=f"{cfg.method.name} on {suite.name} ({embodiments})")
-    print(result)
     return result

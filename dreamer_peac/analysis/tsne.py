@@ -197,7 +197,8 @@ def tsne_from_features(features: np.ndarray, labels: Sequence[int], names,
     result = dict(paths, json=str(jpath), **scores)
     log(f"t-SNE: {scores['n_points']} states, {scores['n_embodiments']} embodiments; "
         f"{k}-NN accuracy {scores['knn_accuracy']:.3f} (chance {scores['chance']:.3f}), "
-        f"silhouette {scores['silhouette']:.3f}; wrote {paths['png']} and {paths['csv']}")
+        f"silhouette {scores['silhouette']:.3f}")
+    log(f"wrote {paths['png']}, {paths['csv']} and {jpath} (every number above and the settings)")
     return result
 
 
