@@ -5,13 +5,20 @@
     python benchmarks/learning.py pretrain_helps           # PEAC-LBS pre-train -> fine-tune stand vs from scratch
 
 Each study trains through the package's own command line (`dreamer_peac.cli.main`, the one training
-loop), writes its curve as docs/learning/NAME.csv and NAME.png, prints one verdict line and appends
-a section to docs/results.md with the command, the config, the wall-clock and the machine.
+loop), writes its curve as docs/learning/NAME.csv and NAME.png, prints one verdict line and writes its
+record in docs/results.md: one section per study, newest first, with what it tests, the command, the
+code commit, the machine, the result and the curve. A study run again replaces the generated part of its
+own section and moves the section to the top; the hand-written diagnosis below that part is kept.
 
 Running the same command again resumes an unfinished run (the trainer's resume) or, for a finished
-one, only re-analyses it; `--analyse` never trains (a run still in progress is reported as PARTIAL).
-The wall-clock reported is the sum of the training sessions recorded in RUN/study_time.json (each
-session that ends appends its own seconds; a killed session's time is not counted).
+one, only re-analyses it; `--analyse` never trains (a run not yet at its last frame is recorded as
+incomplete). `--replot` redraws a study's figure from docs/learning/NAME.csv alone, where the CSV holds
+the figure's data (pretrain_helps). The wall-clock reported is the sum of the training sessions
+recorded in RUN/study_time.json (each session that ends appends its own seconds; a killed session's
+time is not counted).
+
+Figures: one colour per arm (e.g. fine-tuned, from scratch), one line style per seed, and the mean over
+seeds as a thick line of the arm's colour; the title is wrapped to stay inside the figure.
 
 Held-out discriminator accuracy (peac_disc_pixels): for every pre-training snapshot, fresh episodes
 (seeds never used in training, so not in replay) on each training embodiment e are collected with the
@@ -30,6 +37,7 @@ import os
 import platform
 import shlex
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Dict, List, Sequence
@@ -49,7 +57,10 @@ COMMON = ["preset=cpu", "train.threads=1", "logger.progress=false", "logger.tens
 # (an update's cost is ~linear in its batch here: 1021 ms at 16x50, 571 ms at 8x50, preset=cpu, bf16, one
 # thread, idle machine, 2026-12-16) this gives twice the updates of 16x50 every 30 frames, the schedule of
 # the first dreamer_walker_stand run, whose actor stalled at ~250 (a sitting pose) from 30k to 70k frames
-# with ~2300 updates. The paper's ratio (every 10 frames at 16x50) would need ~3 h of one core per 100k.
+# with ~2300 updates. One update per 10 frames at 16x50 would need ~3 h of one core per 100k frames; the
+# paper's ratio is one update of 50x50 per 10 frames (CEURL DMC_image configs/dreamer.yaml:28-29,34
+# batch_size 50, batch_length 50, train_every_actions 10, which dreamer_pretrain.py:178-180 turns into one
+# update every 10 frames), about 3x that again.
 STAND_SCHEDULE = ["train.batch_size=8", "train.train_every=15"]
 
 STAND_ID = 2          # walker_mass embodiment "mass_1.0" (envs/registry.py: ids 0-4 train 0.2..1.8)
@@ -76,8 +87,10 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    load = " ".join(open("/proc/loadavg").read().split()[:3]) if os.path.exists("/proc/loadavg") else "?"
-    return f"nproc={os.cpu_count()}, CPU {cpu}, torch {torch.__version__}, load average at the end {load}"
+    from dreamer_peac.precision import cpu_has_native_bf16
+
+    bf16 = "native bf16" if cpu_has_native_bf16() else "no native bf16"
+    return f"{os.cpu_count()} CPU cores, {cpu} ({bf16}), torch {torch.__version__}"
 
 
 def git_commit() -> str:
@@ -138,27 +151,52 @@ def write_csv(path: Path, rows: List[dict]) -> None:
         w.writerows(rows)
 
 
+LINE_STYLES = ["--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3))]
+
+
 def plot(path: Path, panels: List[dict], title: str) -> None:
-    """panels: [{"ylabel", "series": [(label, xs, ys)], "hline": (y, label) or None}]"""
+    """panels: [{"ylabel", "series": [...], "hlines": [(y, label)]}]. A series is (label, xs, ys) (its own
+    arm, drawn solid) or a dict(xs, ys, arm, seed=None, mean=False): every series of an arm has the arm's
+    colour; a seed's series is thin in that seed's line style, the arm's mean over seeds thick and solid.
+    The legend names the arms (their means where drawn) and the seeds' line styles."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.8), squeeze=False)
+    width = max(5.5 * len(panels), 8.0)
+    fig, axes = plt.subplots(1, len(panels), figsize=(width, 4.2), squeeze=False, layout="constrained")
     for ax, p in zip(axes[0], panels):
-        for label, xs, ys in p["series"]:
-            ax.plot(xs, ys, marker="o", ms=3, label=label)
+        series = [dict(label=x[0], xs=x[1], ys=x[2], arm=x[0]) if isinstance(x, tuple) else x for x in p["series"]]
+        arms = list(dict.fromkeys(x["arm"] for x in series))
+        colour = {a: f"C{i % 10}" for i, a in enumerate(arms)}
+        seeds = list(dict.fromkeys(x["seed"] for x in series if x.get("seed") is not None))
+        style = {sd: LINE_STYLES[i % len(LINE_STYLES)] for i, sd in enumerate(seeds)}
+        handles = []
+        for x in series:
+            if x.get("seed") is not None:
+                ax.plot(x["xs"], x["ys"], color=colour[x["arm"]], ls=style[x["seed"]], lw=1.1, alpha=0.75,
+                        marker=".", ms=4)
+            else:
+                lw = 2.6 if x.get("mean") else 1.5
+                ax.plot(x["xs"], x["ys"], color=colour[x["arm"]], lw=lw, marker="o", ms=4 if x.get("mean") else 3)
+        for a in arms:
+            has_mean = any(x["arm"] == a and x.get("mean") for x in series)
+            handles.append(Line2D([], [], color=colour[a], lw=2.6 if has_mean else 1.5, marker="o", ms=4,
+                                  label=f"{a} (mean over seeds)" if has_mean else a))
+        handles += [Line2D([], [], color="0.35", ls=style[sd], lw=1.1, label=f"seed {sd}") for sd in seeds]
         for y, label in p.get("hlines", []):
-            ax.axhline(y, ls="--", lw=1, color="grey")
-            ax.text(ax.get_xlim()[0], y, f" {label}", va="bottom", fontsize=8, color="grey")
+            ax.axhline(y, lw=0.9, color="0.6")
+            ax.text(0.01, y, f" {label}", va="bottom", fontsize=8, color="grey", transform=ax.get_yaxis_transform())
         ax.set_xlabel("env frames")
         ax.set_ylabel(p["ylabel"])
         ax.grid(alpha=0.3)
-        if len(p["series"]) > 1:
-            ax.legend(fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+        if len(handles) > 1:
+            outside = len(panels) == 1
+            ax.legend(handles=handles, fontsize=8, **(dict(loc="upper left", bbox_to_anchor=(1.01, 1.0))
+                                                       if outside else {}))
+    fig.suptitle(textwrap.fill(title, width=int(width * 13)), fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -174,23 +212,72 @@ def metric_rows(metrics: List[dict], keys: Sequence[str]) -> Dict[int, dict]:
     return out
 
 
+RESULTS_HEADER = """# Learning results
+
+One section per study, newest first: what it tests, the command, the code commit, the machine, the
+result, the curve and the diagnosis. Each section's record between its `generated` markers is written by
+`benchmarks/learning.py NAME`; running a study again replaces that part and moves the section to the top,
+and keeps the diagnosis written below it. Curves: `docs/learning/NAME.csv` and `.png`.
+"""
+
+# What each study tests (the first line of its section).
+PURPOSE = {
+    "dreamer_walker_stand": "Plain DreamerV2 learns from 64x64 pixels on this CPU: walker mass 1.0, task stand, "
+                            "100k frames; goal: mean eval return >= 600 at 100k frames (random actions: ~135).",
+    "peac_disc_pixels": "PEAC-LBS pre-training from pixels learns to tell the embodiments apart: the held-out "
+                        "accuracy of its embodiment discriminator q(e | h, s) on fresh episodes of the 5 training "
+                        "masses of walker_mass; goal: clearly above chance (0.2), taken as >= 0.3, at 30k frames.",
+    "pretrain_helps": "Fine-tuning a PEAC-LBS pre-training beats DreamerV2 from scratch at an equal fine-tuning "
+                      "budget: walker_mass stand, 20k frames each, eval on mass 1.0, one pair of runs per seed.",
+}
+
+
+def _marks(name: str):
+    return f"<!-- generated: {name} -->", f"<!-- end generated: {name} -->"
+
+
+def split_sections(text: str):
+    """Markdown text -> (header, [sections]): a section runs from a "## " line to the next one."""
+    lines = text.splitlines(keepends=True)
+    starts = [i for i, line in enumerate(lines) if line.startswith("## ")]
+    if not starts:
+        return text, []
+    bounds = starts + [len(lines)]
+    return "".join(lines[:starts[0]]), ["".join(lines[a:b]) for a, b in zip(bounds, bounds[1:])]
+
+
+def write_record(text: str, name: str, generated: str) -> str:
+    """results.md text -> the text with study `name`'s generated record replaced (or its section created)
+    and its section moved to the top, below the header; the rest of its section (the hand-written
+    diagnosis) and every other section stay as they are."""
+    begin, end = _marks(name)
+    header, sections = split_sections(text)
+    header = header if header.strip() else RESULTS_HEADER
+    mine = [sec for sec in sections if sec.split("\n", 1)[0].strip() == f"## {name}"]
+    others = [sec for sec in sections if sec not in mine]
+    block = f"{begin}\n{generated.strip()}\n{end}"
+    if mine and begin in mine[0] and end in mine[0]:
+        sec = mine[0]
+        sec = sec[:sec.index(begin)] + block + sec[sec.index(end) + len(end):]
+    else:
+        sec = f"## {name}\n\n{PURPOSE.get(name, '')}\n\n{block}\n"
+    return "\n".join([header.rstrip() + "\n"] + [x.rstrip() + "\n" for x in [sec] + others])
+
+
 def append_results(docs: Path, name: str, verdict: str, command: str, words: Sequence[str], wall_s: float,
-                   body: str, partial: bool = False) -> None:
+                   body: str, incomplete: bool = False) -> None:
+    """Write study `name`'s record into docs/results.md (write_record)."""
     path = docs / "results.md"
-    if not path.exists():
-        path.write_text("# Learning results\n\nWritten by `benchmarks/learning.py NAME` (one section per run of a "
-                        "study; newest last). Curves: `docs/learning/NAME.csv` and `.png`.\n")
-    state = " - PARTIAL: the run was still in progress" if partial else ""
-    text = (f"\n## {name} ({time.strftime('%Y-%m-%d %H:%M')}){state}\n\n"
-            f"**Verdict:** {verdict}\n\n"
-            f"- command: `{command}` (code at commit {git_commit()})\n"
-            f"- config overrides: `{' '.join(words)}`\n"
-            f"- training wall-clock: {wall_s / 60:.1f} min{' so far' if partial else ''}\n"
-            f"- machine: {machine()}\n"
-            f"- curve: [docs/learning/{name}.csv](learning/{name}.csv), ![{name}](learning/{name}.png)\n\n"
-            f"{body.rstrip()}\n")
-    with open(path, "a") as f:
-        f.write(text)
+    state = " (incomplete: the run has not reached its last frame)" if incomplete else ""
+    generated = (f"- **Result{state}:** {verdict}\n"
+                 f"- **Command:** `{command}`\n"
+                 f"- **Code:** commit {git_commit()}\n"
+                 f"- **Config overrides:** `{' '.join(words)}`\n"
+                 f"- **Machine:** {machine()}; training wall-clock {wall_s / 60:.1f} min\n"
+                 f"- **Curve:** [docs/learning/{name}.csv](learning/{name}.csv)\n\n"
+                 f"![{name}](learning/{name}.png)\n\n"
+                 f"{body.rstrip()}\n")
+    path.write_text(write_record(path.read_text() if path.exists() else RESULTS_HEADER, name, generated))
 
 
 def diagnosis(metrics: List[dict]) -> str:
@@ -243,11 +330,8 @@ def dreamer_walker_stand(args) -> str:
                f"(goal >= 600; random ~{RANDOM_STAND:.0f}); curve " + ", ".join(f"{f // 1000}k:{m:.0f}" for f, m in zip(frames, means)))
     table = "| frames | mean return | std | episodes |\n|---|---|---|---|\n" + "\n".join(
         f"| {r['frame']} | {r['return_mean']:.1f} | {r['return_std']:.1f} | {r['episodes']} |" for r in rows)
-    partial = not finished(run)
-    if partial:
-        verdict = "PARTIAL (run in progress, not a result): " + verdict
     append_results(args.docs, "dreamer_walker_stand", verdict, args.command, words, wall,
-                   table + "\n\n" + diagnosis(metrics), partial)
+                   table + "\n\n" + diagnosis(metrics), not finished(run))
     return verdict
 
 
@@ -317,12 +401,9 @@ def peac_disc_pixels(args) -> str:
         f"| {r['frame']} | {r['acc']:.3f} | {r['r_ce']:.3f} | " + " | ".join(f"{r[f'acc_e{e}']:.2f}" for e in ids)
         + f" | {r['points']} |" for r in rows])
     body = (table + f"\n\nHeld-out: 2 fresh episodes of 500 frames per training mass (env seeds 777000+, never used "
-            f"by the trainer's SeedSequence seeds), the snapshot's eval policy; held-out evaluation took {eval_s / 60:.1f} "
-            "min this session.\n\n" + diagnosis(metrics))
-    partial = not finished(run)
-    if partial:
-        verdict = "PARTIAL (run in progress, not a result): " + verdict
-    append_results(args.docs, "peac_disc_pixels", verdict, args.command, words, wall, body, partial)
+            f"by the trainer's SeedSequence seeds), the snapshot's eval policy; held-out evaluation of the "
+            f"snapshots not evaluated before: {eval_s / 60:.1f} min.\n\n" + diagnosis(metrics))
+    append_results(args.docs, "peac_disc_pixels", verdict, args.command, words, wall, body, not finished(run))
     return verdict
 
 
@@ -334,6 +415,49 @@ def eval_curve(run: Path) -> Dict[int, float]:
     for r in read_jsonl(run / "eval.jsonl"):
         by.setdefault(int(r["frame"]), []).extend(float(x) for x in r["returns"])
     return {f: float(np.mean(v)) for f, v in sorted(by.items())}
+
+
+ARMS = {"finetune": "fine-tuned", "scratch": "from scratch"}
+
+
+def pretrain_helps_figure(rows: List[dict], pretrain_frames: int, path: Path) -> None:
+    """The pretrain_helps figure from its CSV rows (frame, <arm>_s<seed>, <arm>_mean): per seed and arm
+    the eval curve, per arm the mean over seeds."""
+    def num(v):
+        return None if v in ("", None) else float(v)
+
+    seeds = sorted({int(k[len("finetune_s"):]) for r in rows for k in r
+                    if k.startswith("finetune_s") and k[len("finetune_s"):].isdigit()})
+    series = []
+    for key, arm in ARMS.items():
+        for s in seeds:
+            pts = [(int(r["frame"]), num(r.get(f"{key}_s{s}"))) for r in rows]
+            pts = [(f, v) for f, v in pts if v is not None]
+            series.append(dict(arm=arm, seed=s, xs=[f for f, _ in pts], ys=[v for _, v in pts]))
+        pts = [(int(r["frame"]), num(r.get(f"{key}_mean"))) for r in rows]
+        pts = [(f, v) for f, v in pts if v is not None]
+        series.append(dict(arm=arm, mean=True, xs=[f for f, _ in pts], ys=[v for _, v in pts]))
+    plot(path, [dict(ylabel="eval return (mass 1.0, stand)", series=series, hlines=[(RANDOM_STAND, "random ~135")])],
+         f"pretrain_helps: PEAC-LBS pre-trained {pretrain_frames // 1000}k frames then fine-tuned, against "
+         f"DreamerV2 from scratch; walker_mass stand, 20k frames, seeds {seeds}")
+
+
+def read_csv(path: Path) -> List[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def replot(args) -> str:
+    """Redraw a study's figure from docs/learning/NAME.csv (no run folders needed)."""
+    learning = args.docs / "learning"
+    if args.name != "pretrain_helps":
+        raise SystemExit(f"--replot: the {args.name} figure also draws metrics.jsonl values that its CSV does not "
+                         f"hold; run `python benchmarks/learning.py {args.name} --analyse` on its run folder")
+    rows = read_csv(learning / "pretrain_helps.csv")
+    # the fine-tuning starts from the final peac_disc_pixels snapshot: the last frame of that study's CSV
+    pre = read_csv(learning / "peac_disc_pixels.csv")
+    pretrain_helps_figure(rows, max(int(r["frame"]) for r in pre), learning / "pretrain_helps.png")
+    return f"redrew {learning / 'pretrain_helps.png'} from {learning / 'pretrain_helps.csv'}"
 
 
 def pretrain_helps(args) -> str:
@@ -364,7 +488,7 @@ def pretrain_helps(args) -> str:
     sc = {s: eval_curve(args.runs / f"pretrain_helps_scratch_s{s}") for s in seeds}
     walls = {s: (time_of(args.runs / f"pretrain_helps_finetune_s{s}"), time_of(args.runs / f"pretrain_helps_scratch_s{s}"))
              for s in seeds}
-    partial = not all(finished(args.runs / f"pretrain_helps_{k}_s{s}") for s in seeds for k in ("finetune", "scratch"))
+    incomplete = not all(finished(args.runs / f"pretrain_helps_{k}_s{s}") for s in seeds for k in ("finetune", "scratch"))
     frames = sorted({f for s in seeds for f in (*ft[s], *sc[s])})
 
     def mean_at(curves, f):
@@ -380,14 +504,7 @@ def pretrain_helps(args) -> str:
         r["scratch_mean"], r["scratch_seeds"] = mean_at(sc, f)
         rows.append(r)
     write_csv(args.docs / "learning" / "pretrain_helps.csv", rows)
-    series = []
-    for s in seeds:
-        series.append((f"fine-tuned, seed {s}", list(ft[s]), list(ft[s].values())))
-        series.append((f"scratch, seed {s}", list(sc[s]), list(sc[s].values())))
-    plot(args.docs / "learning" / "pretrain_helps.png", [
-        dict(ylabel="eval return (mass 1.0, stand)", series=series, hlines=[(RANDOM_STAND, "random ~135")])],
-        f"pretrain_helps: PEAC-LBS pre-trained {int(snap.stem) // 1000}k frames then fine-tuned, vs DreamerV2 "
-        f"from scratch; walker_mass stand, 20k frames, seeds {seeds}")
+    pretrain_helps_figure(rows, int(snap.stem), args.docs / "learning" / "pretrain_helps.png")
     last = max(frames) if frames else 0
     f_m, f_n = mean_at(ft, last)
     s_m, s_n = mean_at(sc, last)
@@ -395,8 +512,6 @@ def pretrain_helps(args) -> str:
     verdict = (f"at {last} frames fine-tuned {f_m:.0f} (mean of {f_n} seeds) vs scratch {s_m:.0f} ({s_n} seeds), mass 1.0 "
                f"stand, pre-training {int(snap.stem)} frames: fine-tuned {'above' if f_m > s_m else 'not above'} scratch "
                f"({per_seed}; 3 eval episodes per point, {len(seeds)} seed(s): no significance claimed)")
-    if partial:
-        verdict = "PARTIAL (a run in progress, not a result): " + verdict
 
     def fmt(v):
         return "" if v == "" else f"{v:.1f}"
@@ -409,7 +524,7 @@ def pretrain_helps(args) -> str:
             + ", ".join(f"seed {s}: {w[0] / 60:.1f} + {w[1] / 60:.1f} min" for s, w in walls.items())
             + f". Fine-tuning command words (seed {args.seed}): `{' '.join(ft_words)}`; scratch: `{' '.join(sc_words)}`.\n")
     wall = sum(a + b for a, b in walls.values())
-    append_results(args.docs, "pretrain_helps", verdict, args.command, sc_words, wall, body, partial)
+    append_results(args.docs, "pretrain_helps", verdict, args.command, sc_words, wall, body, incomplete)
     return verdict
 
 
@@ -424,6 +539,8 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "learning", help="run folders (default runs/learning)")
     p.add_argument("--docs", type=Path, default=ROOT / "docs", help="where results.md and learning/ go")
     p.add_argument("--analyse", action="store_true", help="only analyse the existing run folders")
+    p.add_argument("--replot", action="store_true",
+                   help="only redraw the study's figure from docs/learning/NAME.csv (pretrain_helps)")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="config overrides applied last to every run of the study (e.g. a quick smoke run); "
                         "they are listed in the results section")
@@ -431,7 +548,7 @@ def main(argv=None) -> int:
     args.command = "python benchmarks/learning.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     args.runs, args.docs = args.runs.resolve(), args.docs.resolve()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    verdict = STUDIES[args.name](args)
+    verdict = replot(args) if args.replot else STUDIES[args.name](args)
     print(verdict)
     return 0
 
