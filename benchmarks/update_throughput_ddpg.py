@@ -1,0 +1,150 @@
+"""Update throughput of the state-based DDPG backbone: ours against the official DDPG and PEAC updates.
+
+    python benchmarks/update_throughput_ddpg.py --official /path/to/CEURL/DMC_state --rounds 2
+    python benchmarks/update_throughput_ddpg.py --official /path/to/CEURL/DMC_state --smoke   # tiny sizes
+    python benchmarks/update_throughput_ddpg.py --profile 10      # torch.profiler top ops of our PEAC update
+
+Paper size (configs/agent/ddpg.yaml, peac.yaml): width 1024, batch 1024, walker states (24 dims), 6
+actions, 5 embodiments, PEAC history 10; fp32 on CPU, one thread (--threads to change), both sides in
+one process. Our side: dreamer_peac.ddpg.agent.DDPGAgent.update(batch) (method=ddpg phase=train, and
+method=peac phase=pretrain); the official side: its own `update(replay_iter, step)` (use_tb off, as its
+pretrain.yaml) fed one prepared batch through an iterator (benchmarks/official_state.py), so neither side
+times its replay sampler. Both draw their exploration noise from torch's RNG and step their real Adam
+optimisers.
+
+Timing is INTERLEAVED: each round runs every side `--reps` times, the order rotated from round to round, so
+a drifting machine (other jobs on shared cores) slows every side alike. A side's figure is its fastest
+update (the least disturbed); the median and the process CPU time are printed too. The ratio is
+official / ours (> 1: ours is faster). Last lines, machine-readable: `update_ms[<side>]=<min ms>` and
+`speedup[<method>]=<ratio>`.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Dict, List
+
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+for p in (str(REPO), str(REPO / "benchmarks")):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+import parity_ddpg as P  # noqa: E402
+
+SMOKE = P.Sizes(hidden=64, batch=64)
+
+
+def cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def ours_update(method: str, s: P.Sizes) -> Callable[[], None]:
+    agent = P.build_ours(method, s)
+    batch = P.make_batch(method, s)
+    return lambda: agent.update(batch)
+
+
+def official_update(off, method: str, s: P.Sizes) -> Callable[[], None]:
+    import official_state as O
+    agent = P.build_official(off, method, s, use_tb=False)
+    batch = O.official_batch(P.make_batch(method, s), history=method != "ddpg")
+    return O.update_closure(off, agent, batch)
+
+
+def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int):
+    names = list(sides)
+    wall: Dict[str, List[float]] = {n: [] for n in names}
+    cpu: Dict[str, List[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        order = names[r % len(names):] + names[:r % len(names)]
+        for n in order:
+            for _ in range(reps):
+                t, c = time.perf_counter(), time.process_time()
+                sides[n]()
+                wall[n].append((time.perf_counter() - t) * 1000)
+                cpu[n].append((time.process_time() - c) * 1000)
+        print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {wall[n][-1]:.0f} ms" for n in order), flush=True)
+    return wall, cpu
+
+
+def profile_peac(s: P.Sizes, top: int) -> None:
+    """torch.profiler: the top ops of one of our PEAC pre-training updates by self CPU time."""
+    from torch.profiler import ProfilerActivity, profile
+    update = ours_update("peac", s)
+    update()                                   # warm-up (allocations, Adam state)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        update()
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=top))
+
+
+def main(argv=None) -> Dict[str, float]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--official", default="", help="the DMC_state/ folder of a thu-ml/CEURL checkout")
+    p.add_argument("--methods", default="ddpg,peac", help="comma-separated among ddpg,peac")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (every side once per round)")
+    p.add_argument("--reps", type=int, default=1, help="timed updates per side per round")
+    p.add_argument("--warmup", type=int, default=1, help="untimed updates per side first")
+    p.add_argument("--smoke", action="store_true", help=f"tiny sizes (width {SMOKE.hidden}, batch {SMOKE.batch})")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--profile", type=int, default=0, metavar="TOP",
+                   help="instead of timing: profile one of our PEAC updates, print the TOP ops")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    s = SMOKE if args.smoke else P.PAPER
+    methods = [m for m in args.methods.split(",") if m]
+    bad = [m for m in methods if m not in ("ddpg", "peac")]
+    if bad or not methods:
+        raise SystemExit(f"--methods: {bad or 'empty'}; choose among ddpg,peac")
+    print(f"cpu: {cpu_model()}  torch {torch.__version__}  threads={torch.get_num_threads()}  fp32  "
+          f"width={s.hidden} batch={s.batch} obs={s.obs_dim} act={s.act_dim} history={s.history}")
+    if args.profile:
+        profile_peac(s, args.profile)
+        return {}
+    off = None
+    if args.official:
+        import official_state as O
+        off = O.load_official(args.official)
+    sides: Dict[str, Callable[[], None]] = {}
+    for m in methods:
+        sides[f"ours/{m}"] = ours_update(m, s)
+        if off is not None:
+            sides[f"official/{m}"] = official_update(off, m, s)
+    with contextlib.redirect_stdout(io.StringIO()):
+        for fn in sides.values():
+            for _ in range(args.warmup):
+                fn()
+    print(f"rounds={args.rounds} reps={args.reps} (interleaved)")
+    wall, cpu = interleaved(sides, args.rounds, args.reps)
+    print(f"{'side':<16} {'min ms':>9} {'median ms':>10} {'CPU ms (min)':>13}")
+    for n in sides:
+        print(f"{n:<16} {min(wall[n]):9.1f} {statistics.median(wall[n]):10.1f} {min(cpu[n]):13.1f}")
+    print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
+    out = {}
+    for n in sides:
+        out[f"update_ms[{n}]"] = min(wall[n])
+        print(f"update_ms[{n}]={min(wall[n]):.1f}")
+    if off is not None:
+        for m in methods:
+            ratio = min(wall[f"official/{m}"]) / min(wall[f"ours/{m}"])
+            cpu_ratio = min(cpu[f"official/{m}"]) / min(cpu[f"ours/{m}"])
+            out[f"speedup[{m}]"] = ratio
+            print(f"speedup[{m}]={ratio:.2f}  (CPU time: {cpu_ratio:.2f})")
+    return out
+
+
+if __name__ == "__main__":
+    main()
