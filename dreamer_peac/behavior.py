@@ -114,6 +114,8 @@ class ActorCritic(SlowCritic, nn.Module):
 
     # ---- learning --------------------------------------------------------------------------------
     def losses(self, wm, method, start: Dict[str, Tensor]):
+        if not getattr(method, "behavior_ready", True):     # the method holds back behaviour training
+            return {}, {}
         m = self.cfg
         extras = method.start_inputs(start)                                # {name: (N, dim)}, fixed
         extras = {k: v.detach() for k, v in extras.items()}

@@ -162,6 +162,10 @@ class MethodConfig:
     lsd_scale: float = 1.0           # lsd.yaml:11
     choreo_code_dim: int = 16        # Choreographer code size (choreo.yaml code_dim)
     choreo_resample_every: int = 200  # updates between re-seeding unused codes; 0 = never (choreo.yaml)
+    aps_lstsq_rows: int = 4096       # APS fine-tuning: the least-squares skill is solved once at least this
+                                     # many replay rows are gathered, one update's batch after another, with
+                                     # no behaviour update before (aps_dreamer.yaml lstsq_batch_size, aps.py:116-130);
+                                     # 0 = from the first batch alone
 
 
 # ----------------------------------------------------------------------------------------------
@@ -247,6 +251,10 @@ class ProtocolConfig:
     #   the world model, reward normalisation, plain DIAYN's fixed regressed skill); "symmetric": every
     #   method fine-tunes the same way (grad heads model.grad_heads, no reward normalisation, the skill
     #   meta-controller for every skill method). README "Differences from the official code" lists both.
+    #   The image baselines (ICM, RND, DIAYN, APS, CIC, LSD, Choreographer) run their official forms as
+    #   released under "official", bugs included, since the paper's numbers came from them; "corrected":
+    #   the official fine-tuning protocol with the corrected forms (each method's docstring lists them);
+    #   "symmetric" also uses the corrected forms.
     variant: str = "official"
 
 
@@ -368,7 +376,7 @@ def validate(cfg: Config) -> None:
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
         "model.decoder.out_act": ("elu", "linear"),
         "method.diayn_finetune": ("auto", "regress", "meta"),
-        "protocol.variant": ("official", "symmetric"),
+        "protocol.variant": ("official", "symmetric", "corrected"),
         "backbone": ("dreamer", "ddpg"),
     }
     for key, allowed in choices.items():

@@ -387,3 +387,306 @@ def start_states(ag, n=4):
     start["feat"] = rssm.feat(start["stoch"], start["deter"])
     start["embodiment_id"] = torch.zeros(n, dtype=torch.long)
     return start
+
+
+# ---- the image baselines: official forms by default, corrected under protocol.variant=corrected ------
+PIX = {"image": ((3, 64, 64), np.uint8)}
+
+
+def bcfg(name, phase="pretrain", *extra):
+    more = ["snapshot=unused"] if phase == "finetune" else []
+    return load_config(["preset=small", f"method={name}", f"phase={phase}", "model.horizon=4", "model.head_units=32",
+                        "train.precision=fp32", "method.baseline_units=32", "method.rnd_rep_dim=16", *more, *extra])
+
+
+def bagent(name, phase="pretrain", *extra):
+    torch.manual_seed(0)
+    return Agent(bcfg(name, phase, *extra), PIX, ACT, N_EMB, torch.device("cpu"))
+
+
+def pix_batch(B=2, T=5, K=0, reward=False, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    b = dict(image=torch.randint(0, 256, (B, T, 3, 64, 64), dtype=torch.uint8, generator=g),
+             action=torch.rand(B, T, ACT, generator=g) * 2 - 1, is_first=torch.zeros(B, T, dtype=torch.bool),
+             embodiment_id=torch.zeros(B, T, dtype=torch.long))
+    b["is_first"][:, 0] = True
+    b["action"][:, 0] = 0
+    if K:
+        b["skill"] = torch.nn.functional.one_hot(torch.randint(K, (B, T), generator=g), K).float()
+    if reward:
+        b["reward"] = torch.rand(B, T, generator=g)
+    return b
+
+
+def test_corrected_variant_is_validated_and_keeps_the_official_protocol():
+    m = make_method(bcfg("cic", "finetune", "protocol.variant=corrected"), F_DIM, ACT, N_EMB)
+    assert m.official and not m.official_forms and m.regress and m.grad_heads() == ["decoder"]
+    o = make_method(bcfg("cic", "finetune"), F_DIM, ACT, N_EMB)
+    assert o.official and o.official_forms
+    s = make_method(bcfg("cic", "finetune", "protocol.variant=symmetric"), F_DIM, ACT, N_EMB)
+    assert not s.official and not s.official_forms
+
+
+def test_lsd_official_reward_is_along_the_batch_axis():
+    """Official lsd.py:172-187: d_pred_next[:, :-1] = d_pred[:, 1:] on the time-major (H+1, N) sequence, so
+    r[t, b] = (phi(s[t, b+1]) - phi(s[t, b])) . m(z_b), 0 for the last rollout; corrected: along time."""
+    torch.manual_seed(0)
+    feat = torch.randn(4, 3, F_DIM)
+    z = torch.nn.functional.one_hot(torch.tensor([0, 3, 7]), 50).float()
+    out = {}
+    for variant in ("official", "corrected"):
+        torch.manual_seed(1)
+        m = make_method(bcfg("lsd", "pretrain", "method.reward_norm=false", f"protocol.variant={variant}"),
+                        F_DIM, ACT, N_EMB)
+        m.skill_net.eval()
+        out[variant], _ = m.intrinsic_reward(dict(feat=feat, extras={"skill": z}), None)
+        phi = m.skill_net(feat)
+    mask = (z - z.mean(-1, keepdim=True)) * 50 / 49
+    batch_axis = torch.cat([((phi[:, 1:] - phi[:, :-1]) * mask[None, :-1]).sum(-1), torch.zeros(4, 1)], 1)
+    time_axis = torch.cat([torch.zeros(1, 3), ((phi[1:] - phi[:-1]) * mask[None]).sum(-1)], 0)
+    assert torch.allclose(out["official"], batch_axis, atol=1e-5)
+    assert torch.allclose(out["corrected"], time_axis, atol=1e-5)
+
+
+def test_lsd_official_loss_labels_each_transition_with_the_skill_of_its_first_obs():
+    """Official lsd.py:189-208: transition t -> t+1 is masked with the replay skill stored at t (the skill that
+    produced obs t, one step late at a switch), the mean runs over all B*T rows (the last one zero)."""
+    K = 50
+    skill = torch.nn.functional.one_hot(torch.tensor([[1, 1, 2]]), K).float()   # ours: skill active at obs t
+    feat = torch.zeros(1, 3, K)
+    feat[0, 1, 1] = 1.0                        # obs 0 -> 1 moves along skill 1 (chosen by skill[0] = 1)
+    feat[0, 2, 2] = 1.0                        # obs 1 -> 2 moves along skill 2 (chosen by skill[1] = 1)
+    batch = dict(skill=skill, is_first=torch.tensor([[True, False, False]]))
+    got = {}
+    for variant in ("official", "corrected"):
+        m = make_method(bcfg("lsd", "pretrain", f"protocol.variant={variant}"), K, ACT, N_EMB)
+        m.skill_net = torch.nn.Identity()
+        got[variant] = m.aux_losses(dict(feat=feat), batch)[0]["skill"].item()
+    on, off = 1.0, -1 / 49                     # mask entry on the active skill / elsewhere
+    d01 = on                                   # (e1 - 0) . m(1)
+    d12 = -on + off                            # (e2 - e1) . m(1): labelled skill 1 both ways here
+    assert got["corrected"] == pytest.approx(-(d01 + d12) / 2)
+    # official labels: t=0 -> skill[0] (episode start), t=1 -> skill[0]; so the same masks, over B*T = 3
+    assert got["official"] == pytest.approx(-(d01 + d12) / 3)
+    skill2 = torch.nn.functional.one_hot(torch.tensor([[1, 2, 2]]), K).float()   # switch: skill 2 chose a_2
+    batch2 = dict(skill=skill2, is_first=batch["is_first"])
+    m = make_method(bcfg("lsd", "pretrain"), K, ACT, N_EMB)
+    m.skill_net = torch.nn.Identity()
+    c = make_method(bcfg("lsd", "pretrain", "protocol.variant=corrected"), K, ACT, N_EMB)
+    c.skill_net = torch.nn.Identity()
+    assert m.aux_losses(dict(feat=feat), batch2)[0]["skill"].item() == pytest.approx(-(d01 + d12) / 3)
+    assert c.aux_losses(dict(feat=feat), batch2)[0]["skill"].item() == pytest.approx(-(d01 + (off * -1 + on)) / 2)
+
+
+def test_cic_official_loss_subtracts_e_to_the_one_over_tau_and_keeps_step_0():
+    """Official cic.py:203-216,234-244: s = feat_{t-1} (zeros at t = 0), every B*T row, and the negatives
+    sum_j exp(q_i.k_j / tau) - e^{1/tau} (clamped at 1e-6) + 1e-6."""
+    from dreamer_peac.methods.cic import cic_loss, cic_loss_official
+    torch.manual_seed(0)
+    q, k = torch.randn(6, 5), torch.randn(6, 5)
+    qn, kn = torch.nn.functional.normalize(q, dim=-1), torch.nn.functional.normalize(k, dim=-1)
+    sim = torch.exp(qn @ kn.T / 0.5)
+    neg = (sim.sum(-1) - math.e ** 2).clamp(min=1e-6)
+    want = -torch.log(torch.exp((qn * kn).sum(-1) / 0.5) / (neg + 1e-6))
+    assert torch.allclose(cic_loss_official(q, k, 0.5), want, atol=1e-5)
+    assert not torch.allclose(cic_loss(q, k, 0.5), want, atol=1e-3)
+    m = make_method(bcfg("cic"), F_DIM, ACT, N_EMB)
+    b = pix_batch(B=2, T=4, K=5)
+    feat = torch.randn(2, 4, F_DIM)
+    labels = torch.cat([b["skill"][:, :1], b["skill"][:, :-1]], 1)
+    prev = torch.cat([torch.zeros(2, 1, F_DIM), feat[:, :-1]], 1)
+    with torch.no_grad():
+        want = cic_loss_official(m.skill_net.query(labels.flatten(0, 1)),
+                                 m.skill_net.key(prev.flatten(0, 1), feat.flatten(0, 1)), 0.5).mean()
+        got = m.aux_losses(dict(feat=feat), b)[0]["skill"]
+    assert got.item() == pytest.approx(want.item(), rel=1e-5)
+
+
+def test_cic_official_knn_source_is_shifted_along_the_batch_axis():
+    """Official cic.py:278-288: obs[:, 1:] = next_obs[:, :-1] on the time-major sequence, PBE(source=obs,
+    target=next_obs); corrected: source = target."""
+    from dreamer_peac.methods.urlb import knn_entropy
+    torch.manual_seed(0)
+    feat = torch.randn(3, 5, F_DIM)
+    got = {}
+    for variant in ("official", "corrected"):
+        torch.manual_seed(1)
+        m = make_method(bcfg("cic", "pretrain", "method.knn_rms=false", "method.knn_k=3",
+                             f"protocol.variant={variant}"), F_DIM, ACT, N_EMB)
+        got[variant], _ = m.intrinsic_reward(dict(feat=feat, extras={"skill": torch.zeros(5, 5)}), None)
+        rep = m.skill_net.state_net(feat).detach()
+    mc = m.cfg.method
+    src = torch.cat([torch.zeros(3, 1, rep.shape[-1]), rep[:, :-1]], 1)
+    off = knn_entropy(src.flatten(0, 1), 3, mc.knn_avg, mc.knn_clip, mc.knn_log, None, target=rep.flatten(0, 1))
+    cor = knn_entropy(rep.flatten(0, 1), 3, mc.knn_avg, mc.knn_clip, mc.knn_log, None)
+    assert torch.allclose(got["official"], off.view(3, 5), atol=1e-6)
+    assert torch.allclose(got["corrected"], cor.view(3, 5), atol=1e-6)
+
+
+def test_aps_official_finetune_regresses_a_random_phi_on_4096_rows():
+    """Official dreamer.py:93-112 never copies the APS net (its regression, aps.py:132, runs on a fresh phi),
+    and aps.py:116-130 gathers >= lstsq_batch_size (4096) rows first, training only the world model until
+    then (aps.py:202-203); corrected: phi copied."""
+    off = bagent("aps", "finetune")
+    assert "method.skill_net" not in off.method.transfer_modules()
+    assert "method.skill_net" in bagent("aps", "finetune", "protocol.variant=corrected").method.transfer_modules()
+    assert off.cfg.method.aps_lstsq_rows == 4096
+    ag = bagent("aps", "finetune", "method.aps_lstsq_rows=25")     # 10 rows a batch: solved on the 3rd
+    for i in range(3):
+        metrics = ag.update(pix_batch(K=5, reward=True, seed=i))
+        assert bool(ag.method.solved) == (i == 2) and ("actor_loss" in metrics) == (i == 2)
+    one = bagent("aps", "finetune", "method.aps_lstsq_rows=0")
+    assert "actor_loss" in one.update(pix_batch(K=5, reward=True)) and bool(one.method.solved)
+
+
+def test_aps_lstsq_uses_every_gathered_row():
+    from dreamer_peac.methods.aps import lstsq_skill
+    ag = bagent("aps", "finetune", "method.aps_lstsq_rows=15")
+    batches = [pix_batch(K=5, reward=True, seed=i) for i in range(2)]
+    phis, rs = [], []
+    for i, b in enumerate(batches):
+        torch.manual_seed(10 + i)           # the posterior samples its latents: the same draws both times
+        with torch.no_grad():
+            phis.append(ag.method.skill_net(ag.observe(b)["feat"].flatten(0, 1)))
+        rs.append(b["reward"].flatten())
+        torch.manual_seed(10 + i)
+        ag.update(b)
+    assert torch.allclose(ag.method.solved_skill, lstsq_skill(torch.cat(phis), torch.cat(rs)), atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["diayn", "cic", "lsd"])
+def test_skill_regression_score_broadcasts_as_released(name):
+    """Official diayn.py:126,137-139, cic.py:176,187-189, lsd.py:131,142-144: the return (B,1) times log pi (B,)
+    is a B x B product, so score_k = mean(R) * mean(log pi_k); corrected: mean_b(R_b * log pi_bk)."""
+    from dreamer_peac.methods.diayn import regress_skill
+    K = bcfg(name).method.num_skills
+    # window returns +10 and -1; log pi (summed over T) of skill 0: [-1, -1], skill 1: [0, -4], others -100
+    table = torch.full((K, 2), -100.0)
+    table[0], table[1] = torch.tensor([-1.0, -1.0]), torch.tensor([0.0, -4.0])
+    ag = bagent(name, "finetune")
+    real = ag.behavior.actor
+    T = 4
+
+    class Scripted(torch.nn.Module):
+        def forward(self, x):
+            dist = real(x)
+            k = int(x[0, 0, -K:].argmax())                                # the one skill z_k of this call
+            dist.log_prob = lambda a, k=k: table[k][:, None].expand(2, T) / T   # (B,T), sums to table[k]
+            return dist
+    b = pix_batch(B=2, T=T, K=K, reward=True)
+    b["reward"] = torch.tensor([[10.0, 0, 0, 0], [-1.0, 0, 0, 0]])
+    ag.behavior.actor = Scripted()
+    picked = {bc: int(regress_skill(ag, b, K, broadcast=bc).argmax()) for bc in (True, False)}
+    ag.behavior.actor = real
+    assert picked == {True: 0, False: 1}
+    off, cor = bagent(name, "finetune"), bagent(name, "finetune", "protocol.variant=corrected")
+    seen = {}
+    import dreamer_peac.methods.diayn as dm
+    orig = dm.regress_skill
+    for tag, a in (("official", off), ("corrected", cor)):
+        dm.regress_skill = lambda *args, **kw: seen.setdefault(tag, kw.get("broadcast")) or orig(*args, **kw)
+        try:
+            a.method.prepare_update(pix_batch(K=K, reward=True), a)
+        finally:
+            dm.regress_skill = orig
+    assert seen == {"official": True, "corrected": False}
+
+
+@pytest.mark.parametrize("name,official", [("aps", 0.0), ("cic", 0.0), ("choreo", 0.0), ("lsd", 1e-4)])
+def test_baseline_finetune_actor_entropy_official_and_corrected(name, official):
+    """Official: APS / CIC finetune_mode set keys their skill actor never reads (aps.py:62-67, cic.py:97-103),
+    so it stays at the YAML's 0; Choreographer's executor loss has no entropy term (skill_utils.py:268,294);
+    LSD sets the right key (lsd.py:64-70). Corrected: model.actor_ent (1e-4)."""
+    assert make_method(bcfg(name, "finetune"), F_DIM, ACT, N_EMB).actor_entropy == pytest.approx(official)
+    cor = make_method(bcfg(name, "finetune", "protocol.variant=corrected"), F_DIM, ACT, N_EMB)
+    assert cor.actor_entropy == pytest.approx(1e-4)
+    assert bagent(name, "finetune").behavior.actor_entropy == pytest.approx(official)
+
+
+def test_choreo_official_finetune_waits_behind_the_reward_smoothing_gate():
+    """Official choreo.py:342,379-411,492-499: until a replay batch holds a reward > 1e-4 no behaviour trains
+    and the skill actor follows a random skill held for update_skill_every_step (125) steps; then the
+    meta-controller acts. Corrected: the meta-controller acts and learns from the start."""
+    ag = bagent("choreo", "finetune")
+    assert ag.cfg.method.skill_every == 125
+    zero = pix_batch(reward=True)
+    zero["reward"].zero_()
+    metrics = ag.update(zero)
+    assert "actor_loss" not in metrics and "meta_loss" not in metrics and bool(ag.method.smoothing)
+    obs = dict(image=torch.zeros(3, 3, 64, 64, dtype=torch.uint8), is_first=torch.ones(3, dtype=torch.bool),
+               embodiment_id=torch.zeros(3, dtype=torch.long))
+    out, state = ag.policy(obs)
+    skills = [out["skill"]]
+    for _ in range(5):
+        out, state = ag.policy(dict(obs, is_first=torch.zeros(3, dtype=torch.bool)), state)
+        skills.append(out["skill"])
+    assert all(torch.equal(s, skills[0]) for s in skills)            # held, not re-chosen at every step
+    metrics = ag.update(pix_batch(reward=True, seed=1))             # rewards in (0, 1): the gate opens
+    assert torch.isfinite(metrics["meta_loss"]) and not bool(ag.method.smoothing)
+    out, state = ag.policy(obs, None, "eval")
+    with torch.no_grad():
+        feat = state["latent"]
+        feat = ag.wm.rssm.feat(feat["stoch"], feat["deter"])
+        want = ag.behavior.choose_skill(feat, {}, "eval")
+    assert torch.equal(out["skill"], want)                           # the meta-controller's choice now
+    cor = bagent("choreo", "finetune", "protocol.variant=corrected")
+    assert "meta_loss" in cor.update(zero)
+    sd = ag.state_dict()                                             # the gate is saved with the agent
+    fresh = bagent("choreo", "finetune")
+    fresh.load_state_dict(sd)
+    assert not bool(fresh.method.smoothing)
+
+
+def test_rnd_official_target_decays_and_the_reward_image_is_normalised_twice():
+    """Official rnd.py:87 + dreamer_utils.py:684-690: weight decay runs over the frozen target too; rnd.py:55,
+    122-125: the reward pass normalises the already normalised image. Corrected: neither."""
+    from dreamer_peac.methods.rnd import batch_normalise, normalise_pixels, rnd_error
+    from dreamer_peac.methods.urlb import RunningMoments
+    b = pix_batch()
+    for variant in ("official", "corrected"):
+        ag = bagent("rnd", "pretrain", "model.weight_decay=0.01", f"protocol.variant={variant}")
+        m = ag.method
+        before = [p.clone() for p in m.target.parameters()]
+        x = normalise_pixels(b["image"].flatten(0, 1))
+        with torch.no_grad():
+            err = rnd_error(m.predictor, m.target, batch_normalise(x) if variant == "official" else x)
+        _, var = RunningMoments().update(err)
+        metrics = ag.update(b)
+        assert metrics["r_rnd_replay"].item() == pytest.approx((err / (var.sqrt() + 1e-8)).mean().item(), rel=1e-5)
+        for p, q in zip(m.target.parameters(), before):
+            assert torch.equal(p, q * 0.99 if variant == "official" else q)
+
+
+def test_icm_official_regresses_a_reward_of_1_at_step_0():
+    """Official icm.py:102-103: data['reward'][:, 0] = 1, and the reward head regresses every step."""
+    seen = {}
+    for variant in ("official", "corrected"):
+        torch.manual_seed(1)
+        m = make_method(bcfg("icm", "pretrain", f"protocol.variant={variant}"), F_DIM, ACT, N_EMB)
+        orig = m.intr_head_loss
+        m.intr_head_loss = lambda post, target, valid, v=variant: seen.setdefault(v, (post["feat"].shape, target)) and orig(post, target, valid)
+        E = m.embed_dim
+        torch.manual_seed(2)
+        post = dict(feat=torch.randn(2, 5, F_DIM), embed=torch.randn(2, 5, E))
+        m.aux_losses(post, pix_batch())
+    assert seen["official"][0][1] == 5 and torch.equal(seen["official"][1][:, 0], torch.ones(2))
+    assert seen["corrected"][0][1] == 4 and torch.allclose(seen["official"][1][:, 1:], seen["corrected"][1])
+
+
+def test_skill_discriminators_official_pairs_keep_step_0():
+    """Official diayn.py:153-165 (and peac_diayn, aps.py:160-163): the discriminator trains on all B*T steps
+    with the replay's stored skill, obs 0 of a window included; corrected: t >= 1 only."""
+    torch.manual_seed(0)
+    b = batch("pretrain", K=50)
+    feat = torch.randn(2, 6, F_DIM)
+    for variant in ("official", "corrected"):
+        m = make_method(cfg("diayn", "pretrain", f"protocol.variant={variant}"), F_DIM, ACT, N_EMB)
+        got = m.aux_losses(dict(feat=feat), b)[0]["skill"]
+        logits, _ = m.skill_net(feat)
+        if variant == "official":
+            labels = torch.cat([b["skill"][:, :1], b["skill"][:, :-1]], 1).argmax(-1)
+            want = torch.nn.functional.cross_entropy(logits.flatten(0, 1), labels.flatten())
+        else:
+            want = torch.nn.functional.cross_entropy(logits[:, 1:].flatten(0, 1), b["skill"][:, :-1].argmax(-1).flatten())
+        assert got.item() == pytest.approx(want.item(), rel=1e-5)
+

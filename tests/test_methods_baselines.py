@@ -112,8 +112,11 @@ def test_embed_dim_matches_world_model():
 
 
 # ---- ICM -------------------------------------------------------------------------------------------
-def test_icm_reward_hand_computed():
-    m = method_for("icm", "pretrain", "method.icm_scale=2.0")
+@pytest.mark.parametrize("variant", ["official", "corrected"])
+def test_icm_reward_hand_computed(variant):
+    """Official icm.py:102-103 writes reward[:, 0] = 1 and the head regresses all B*T steps; corrected masks
+    step 0 (protocol.variant=corrected)."""
+    m = method_for("icm", "pretrain", "method.icm_scale=2.0", f"protocol.variant={variant}")
     for p in m.icm.parameters():
         torch.nn.init.zeros_(p)                            # f(.) = 0, so the error is ||e_{t+1}||
     E = m.embed_dim
@@ -130,7 +133,10 @@ def test_icm_reward_hand_computed():
     for p in m.intr_head.parameters():
         torch.nn.init.zeros_(p)
     losses, _ = m.aux_losses(post, batch)
-    half_sq = 0.5 * (math.log(11) ** 2 + math.log(3) ** 2) / 2
+    if variant == "official":
+        half_sq = 0.5 * (1.0 + math.log(11) ** 2 + math.log(3) ** 2) / 3
+    else:
+        half_sq = 0.5 * (math.log(11) ** 2 + math.log(3) ** 2) / 2
     assert losses["intr_head"].item() == pytest.approx(half_sq + 0.5 * math.log(2 * math.pi), rel=1e-5)
     # a reset at t=2 masks the transition 1 -> 2
     batch["is_first"][0, 2] = True
@@ -247,8 +253,11 @@ def test_aps_reward_hand_computed():
     assert torch.allclose(r[0], ent + sf, atol=1e-5)
 
 
-def test_aps_loss_hand_computed():
-    m = method_for("aps")
+@pytest.mark.parametrize("variant,want", [("official", -0.6), ("corrected", -0.9)])
+def test_aps_loss_hand_computed(variant, want):
+    """Official aps.py:160-163 on all B*T steps with the official replay labels (obs 0: the stored skill,
+    feat 0 = 0 here), corrected on t >= 1 only."""
+    m = method_for("aps", "pretrain", f"protocol.variant={variant}")
     m.skill_net = Identity()
     feat = torch.zeros(1, 3, 5)
     feat[0, 1, 0] = 2.0                                   # phi = e_0
@@ -258,7 +267,7 @@ def test_aps_loss_hand_computed():
     skill[0, 1] = torch.tensor([0.6, 0.8, 0, 0, 0])       # into obs 2: w . phi = 0.8
     batch = dict(skill=skill, is_first=torch.tensor([[True, False, False]]))
     losses, _ = m.aux_losses(dict(feat=feat), batch)
-    assert losses["skill"].item() == pytest.approx(-0.9)
+    assert losses["skill"].item() == pytest.approx(want)
 
 
 def test_aps_lstsq_recovers_the_direction():
@@ -283,11 +292,27 @@ def test_cic_loss_hand_computed():
 
 
 def test_cic_reward_is_knn_entropy_of_state_net():
-    m = method_for("cic", "pretrain", "method.knn_k=2", "method.knn_rms=false", "method.knn_clip=0.0")
+    m = method_for("cic", "pretrain", "method.knn_k=2", "method.knn_rms=false", "method.knn_clip=0.0",
+                   "protocol.variant=corrected")
     m.skill_net.state_net = torch.nn.Identity()
     feat = torch.tensor([[0.0], [1.0], [3.0]]).view(1, 3, 1)
     r, _ = m.intrinsic_reward(dict(feat=feat, extras={"skill": torch.zeros(3, 5)}), None)
     assert torch.allclose(r, torch.tensor([[math.log(1.5), math.log(1.5), math.log(2.0)]]), atol=1e-6)
+
+
+def test_cic_official_reward_shifts_the_source_along_the_rollout_axis():
+    """Official cic.py:278-288: the k-NN source row (t, b) is state_net of rollout b-1 (zeros for b = 0) in
+    the time-major imagined sequence; the targets are all imagined states."""
+    m = method_for("cic", "pretrain", "method.knn_k=2", "method.knn_rms=false", "method.knn_clip=0.0")
+    m.skill_net.state_net = torch.nn.Identity()
+    feat = torch.tensor([[0.0], [1.0], [3.0]]).view(1, 3, 1)            # (H+1=1, N=3, 1)
+    r, _ = m.intrinsic_reward(dict(feat=feat, extras={"skill": torch.zeros(3, 5)}), None)
+    # sources 0 (zeros), 0, 1 against targets {0, 1, 3}: 2-NN distances {0, 1}, {0, 1}, {0, 1}
+    assert torch.allclose(r, torch.full((1, 3), math.log(1.5)), atol=1e-6)
+    feat = torch.tensor([[5.0], [1.0], [3.0]]).view(1, 3, 1)
+    r, _ = m.intrinsic_reward(dict(feat=feat, extras={"skill": torch.zeros(3, 5)}), None)
+    # sources 0, 5, 1 against {5, 1, 3}: {1, 3} -> 2, {0, 2} -> 1, {0, 2} -> 1
+    assert torch.allclose(r, torch.log1p(torch.tensor([[2.0, 1.0, 1.0]])), atol=1e-6)
 
 
 # ---- LSD -------------------------------------------------------------------------------------------
@@ -296,8 +321,27 @@ def test_lsd_mask():
     assert torch.allclose(skill_mask(z), torch.tensor([[1.0, -1 / 3, -1 / 3, -1 / 3]]))
 
 
-def test_lsd_reward_along_time_with_gradient():
+def test_lsd_official_reward_along_the_rollout_axis():
+    """Official lsd.py:172-187: the next state is the NEXT ROLLOUT's at the same time (the batch axis of the
+    time-major sequence), the last rollout's difference is 0, and the mask is the rollout's own skill."""
     m = method_for("lsd", "pretrain", "method.reward_norm=false", "method.lsd_scale=2.0")
+    m.skill_net = torch.nn.Identity()
+    K = 50
+    feat = torch.zeros(2, 3, K)                           # (H+1=2, N=3, K)
+    feat[0, 1, 0] = 1.0                                   # rollout 1 is 1 along skill 0 at t=0
+    feat[1, 2, 1] = 4.0                                   # rollout 2 is 4 along skill 1 at t=1
+    feat = feat.clone().requires_grad_(True)
+    z = F.one_hot(torch.tensor([0, 1, 0]), K).float()
+    r, _ = m.intrinsic_reward(dict(feat=feat, extras={"skill": z}), None)
+    m0, m1 = 1.0, -1 / 49                                 # mask entry of the active / another skill
+    expected = 2.0 * torch.tensor([[1.0 * m0, -1.0 * m1, 0.0], [0.0, 4.0 * m0, 0.0]])
+    assert torch.allclose(r, expected, atol=1e-6)
+    r.sum().backward()
+    assert feat.grad.abs().sum() > 0
+
+
+def test_lsd_reward_along_time_with_gradient():
+    m = method_for("lsd", "pretrain", "method.reward_norm=false", "method.lsd_scale=2.0", "protocol.variant=corrected")
     m.skill_net = torch.nn.Identity()
     K, H1, N = 50, 3, 2
     feat = torch.zeros(H1, N, K)
@@ -384,8 +428,12 @@ def pretrained(name):
         metrics = pre.update(make_batch(seed=seed, skill_dim=skill_dim(name)))
     assert all(torch.isfinite(v).all() for v in metrics.values())
     assert any(k.startswith("r_") for k in metrics)
-    for k, v in frozen_before.items():                     # RND's target never moves
-        assert torch.equal(pre.nets.state_dict()[k], v), k
+    for k, v in frozen_before.items():   # RND's target: no gradient step; the official weight decay only
+        want = v.clone()
+        if pre.method.official_forms:     # rnd.py:87 + dreamer_utils.py:684-690, once per update
+            for _ in range(2):
+                want.mul_(1.0 - pre.cfg.model.weight_decay)
+        assert torch.equal(pre.nets.state_dict()[k], want), k
     if name == "rnd":
         assert frozen_before and not any(p.requires_grad for p in pre.method.target.parameters())
         assert all(p is not q for g in pre.groups.values() for p in g[0] for q in pre.method.target.parameters())
@@ -424,19 +472,28 @@ def test_skill_round_trip_official(name):
     """Skill baselines: phi/skill networks copied and frozen; one skill fixed on the first fine-tuning update."""
     pre, snapshot = pretrained(name)
     K = skill_dim(name)
-    ft = make_agent(name, "finetune", seed=1)
+    # APS: the official regression waits for method.aps_lstsq_rows rows (18 per batch here: two batches)
+    ft = make_agent(name, "finetune", *(["method.aps_lstsq_rows=30"] if name == "aps" else []), seed=1)
     copied = ft.load_pretrained(snapshot)
-    assert copied == BASE_TRANSFER + ["method.skill_net"]
+    # the official APS hand-over does not copy phi (dreamer.py:93-112): its regression runs on a random phi
+    assert copied == BASE_TRANSFER + ([] if name == "aps" else ["method.skill_net"])
     check_copied(pre, ft, copied)
     assert not any(p.requires_grad for p in ft.method.skill_net.parameters())
     frozen = {id(p) for p in ft.method.skill_net.parameters()}
     assert not any(id(p) in frozen for g in ft.groups.values() for p in g[0])
-    assert ft.method.grad_heads() == ["decoder"] and ft.method.actor_entropy == ft.cfg.model.actor_ent
+    # official entropy: APS / CIC stay at their YAML's 0 (aps.py:62-67, cic.py:97-103), LSD 1e-4
+    assert ft.method.grad_heads() == ["decoder"]
+    assert ft.method.actor_entropy == (0.0 if name in ("aps", "cic") else ft.cfg.model.actor_ent)
     sf = name in ("aps", "cic")
     assert isinstance(ft.behavior.critic, SFCritic) == sf and isinstance(pre.behavior.critic, SFCritic) == sf
     before = {k: v.clone() for k, v in ft.nets.state_dict().items() if k.startswith("method.skill_net.")}
     assert not bool(ft.method.solved)
-    metrics = ft.update(make_batch(reward=True, skill_dim=K))
+    if name == "aps":
+        actor_before = [p.clone() for p in ft.behavior.actor.parameters()]
+        metrics = ft.update(make_batch(reward=True, skill_dim=K))
+        assert not bool(ft.method.solved) and "actor_loss" not in metrics      # the behaviour waits
+        assert all(torch.equal(a, b) for a, b in zip(actor_before, ft.behavior.actor.parameters()))
+    metrics = ft.update(make_batch(reward=True, skill_dim=K, seed=2))
     assert torch.isfinite(metrics["actor_loss"]) and bool(ft.method.solved)
     z = ft.method.solved_skill
     assert z.norm().item() == pytest.approx(1.0, abs=1e-5)

@@ -192,8 +192,9 @@ def test_imagination_start_states_get_fresh_uniform_skills():
 
 
 def test_discriminator_pairs_feature_with_previous_skill_and_masks_episode_starts():
-    """feat[t] is labelled with skill[t-1] (the skill whose action led to it); steps with is_first are skipped."""
-    m = make_method(cfg_for("diayn"), K, ACT, N_EMB)
+    """feat[t] is labelled with skill[t-1] (the skill whose action led to it); steps with is_first are skipped
+    (protocol.variant=corrected; the official form labels every step, see tests/test_fidelity.py)."""
+    m = make_method(cfg_for("diayn", "pretrain", "protocol.variant=corrected"), K, ACT, N_EMB)
 
     class Echo(torch.nn.Module):        # predicts exactly the skill encoded in the feature
         def forward(self, feat):

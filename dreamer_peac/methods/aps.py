@@ -7,8 +7,9 @@ Pre-training
                state, fixed along the trajectory (aps.py:97-105; aps_dreamer.yaml:15-16)
     phi        ReLU MLP F -> U -> U -> K (U = F, method.baseline_units = 0), orthogonal init; phi(s) is the
                L2-normalised output, phi_raw(s) the raw one (aps.py:17-31); its own Adam (method.skill_lr)
-    loss       L = -mean_t w_t . phi(sg feat_{t+1}) on replay (aps.py:193-198), with w_t the skill whose
-               action led to obs t+1 (methods/diayn.py pairing)
+    loss       L = -mean w . phi(sg feat) on replay (aps.py:160-163,193-198): under protocol.variant=official
+               over every step t with the official replay's label (methods/diayn.py
+               `official_skill_labels`), otherwise over t >= 1 with the skill whose action led to obs t
     reward     r(s) = PBE(phi_raw(s)) + w . phi(s) on the imagined features, detached (aps.py:165-184):
                PBE = log(1 + mean_{j<=k} max(d_j / M - clip, 0)) over the k = method.knn_k (12) nearest
                imagined particles, M the running mean of the distances (knn_rms true), clip 1e-4
@@ -16,24 +17,28 @@ Pre-training
                actor entropy 0 (:13).
     critic     successor features: psi(feat, w) in R^K, V = psi . w (urlb.SFCritic; skill_utils.py:151-196)
 
-Fine-tuning (protocol.variant=official, the default; method.diayn_finetune=auto|regress)
-    copied: the world model parts, the skill actor, and phi (then frozen). On the first update the skill is
-    fixed for good by least squares on the batch's posterior features and extrinsic rewards
-    (aps.py:112-145):
+Fine-tuning (protocol.variant=official, the default, or corrected; method.diayn_finetune=auto|regress)
+    copied: the world model parts and the skill actor. The skill is fixed for good by least squares on the
+    posterior features and extrinsic rewards of the replay batches (aps.py:112-145):
         w* = argmin_w || phi(feat) w - r ||^2,   w* <- w* / ||w*||
-    and the actor-critic (SF critic, fresh) fine-tunes with w*. Before that (the seed frames) skills are
-    drawn as in pre-training. The extrinsic reward head gives the imagined reward; world-model grad heads
-    [decoder]; actor entropy model.actor_ent (1e-4).
+    once at least method.aps_lstsq_rows (4096, aps_dreamer.yaml lstsq_batch_size) rows are gathered, one
+    update's batch after another (the official draws batches until it has them, aps.py:116-130; two of
+    2500 rows at paper size; 0 = the first batch alone); until then only the world model trains (the
+    official returns before the behaviour, aps.py:202-203) and skills are drawn as in pre-training. Then
+    the actor-critic (SF critic, fresh) fine-tunes with w*. The extrinsic reward head gives the imagined
+    reward; world-model grad heads [decoder].
     Under protocol.variant=symmetric (or method.diayn_finetune=meta) the meta-controller of methods/meta.py
     picks among the K one-hot directions instead, as for every skill method.
 
-Deliberate differences from the official code:
-  * phi is copied from the snapshot (the official `init_from` does not copy it, so its regression runs on
-    a randomly initialised phi, a bug);
-  * the regression uses one replay batch (B*T = 2500 rows at paper size) where the official collects
-    >= 4096 rows (two batches); K = 5 unknowns either way;
-  * the official `finetune_mode` sets an entropy key the skill actor never reads (its entropy stays 0); here
-    the fine-tuned actor uses model.actor_ent like every method.
+The official forms (protocol.variant=official, the default: the paper's numbers came from them), with the
+corrected forms of protocol.variant=corrected (and symmetric):
+  * phi: the official `init_from` copies only the world model and the actor (dreamer.py:93-112), so the
+    regression runs on the fine-tuning run's freshly initialised phi (a bug); corrected: phi is copied
+    from the snapshot (and frozen);
+  * actor entropy: the official `finetune_mode` sets `actor_ent` / `sf_actor_ent`, keys the skill actor
+    never reads (it reads skill_actor_ent, skill_utils.py:110), so its entropy stays at the YAML's 0
+    (aps.py:62-67); corrected: model.actor_ent (1e-4) like every fine-tuned actor;
+  * the replay loss's step-0 label (see loss above).
 """
 from __future__ import annotations
 
@@ -42,6 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .diayn import DIAYN
+from .diayn import official_skill_labels
 from .urlb import SFSkillBaseline, masked_mean, orthogonal_init, particle_reward, prev_skill_pairs, relu_mlp
 
 Tensor = torch.Tensor
@@ -74,12 +80,23 @@ class APS(SFSkillBaseline, DIAYN):
     reference = "Liu & Abbeel 2021, APS: Active Pretraining with Successor Features"
     summary = "successor features: k-NN entropy of phi(s) + w . phi(s), skills on the unit sphere"
     skill_net_cls = APSNet
+    official_finetune_ent = 0.0          # aps.py:62-67 (the wrong key): corrected forms use model.actor_ent
+    finetune_ent_is_bug = True
+
+    def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
+        super().__init__(cfg, feat_dim, act_dim, num_embodiments)
+        self._rows = []             # (phi (M,K), reward (M,)) gathered for the regression, not saved
 
     # ---- 1. losses ------------------------------------------------------------------------------
     def pretrain_losses(self, post, batch):
         losses, metrics = {}, {}
-        skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
-        phi = self.skill_net(post["feat"][:, 1:].detach())                   # (B,T-1,K)
+        if self.official_forms:                                              # aps.py:160-163 on all B*T
+            skill = official_skill_labels(batch)                             # (B,T,K)
+            phi = self.skill_net(post["feat"].detach())                      # (B,T,K)
+            valid = torch.ones(phi.shape[:2], device=phi.device)
+        else:
+            skill, valid = prev_skill_pairs(batch)                           # (B,T-1,K), (B,T-1)
+            phi = self.skill_net(post["feat"][:, 1:].detach())               # (B,T-1,K)
         score = (skill * phi).sum(-1)
         losses["skill"] = -masked_mean(score, valid)
         metrics["aps_score"] = -losses["skill"].detach()
@@ -95,13 +112,29 @@ class APS(SFSkillBaseline, DIAYN):
         reward = ent + sf
         return self.reward_norm(reward), {"r_aps_entropy": ent.mean(), "r_aps_sf": sf.mean()}
 
+    # ---- 4. hand-over ---------------------------------------------------------------------------
+    def transfer_modules(self):
+        names = super().transfer_modules()
+        if self.official_forms:     # the official init_from copies the world model and the actor only
+            names = [n for n in names if n != "method.skill_net"]
+        return names
+
     # ---- 6. behaviour ---------------------------------------------------------------------------
     def prepare_update(self, batch, agent) -> None:
         if not self.regress or getattr(self, "_solved_seen", False):
-            return                  # one host sync per run at most
+            return                  # one host sync per update until solved, none after
         if not bool(self.solved):
             feat = agent.observe(batch)["feat"]                              # (B,T,F)
-            phi = self.skill_net(feat.flatten(0, 1))                         # (BT,K)
-            self.solved_skill.copy_(lstsq_skill(phi, batch["reward"].flatten()))
+            self._rows.append((self.skill_net(feat.flatten(0, 1)), batch["reward"].flatten().float()))
+            if sum(r.numel() for _, r in self._rows) < self.cfg.method.aps_lstsq_rows:
+                return              # not enough rows yet: this update trains no behaviour
+            phi, reward = (torch.cat(x, 0) for x in zip(*self._rows))
+            self.solved_skill.copy_(lstsq_skill(phi, reward))
             self.solved.fill_(True)
+            self._rows = []
         self._solved_seen = True
+
+    @property
+    def behavior_ready(self) -> bool:
+        """The fine-tuning behaviour trains once the skill is regressed."""
+        return not self.regress or getattr(self, "_solved_seen", False)

@@ -51,6 +51,9 @@ A method never copies the agent; it plugs into it at these points (shape symbols
    `prepare_update(batch, agent)` is called at the start of every `Agent.update` with the (device) batch,
    before any loss; it may change the method's state from data (plain DIAYN's official fine-tuning
    regresses its one fixed skill on the first fine-tuning batch). Default: nothing.
+   `behavior_ready` (a Python bool, read by the behaviour at the start of its `losses`): while False the
+   behaviour returns no losses, so an update trains the world model and the method's own modules only
+   (the official APS waits for its regressed skill, aps.py:202-203; Choreographer for a reward, choreo.py:492-499).
    `make_behavior(default_factory)` returns the `Behavior` (dreamer_peac/behavior.py) the agent uses. The
    default returns `default_factory()`, the DreamerV2 actor-critic over `extra_inputs()`. A fine-tuning
    meta-controller returns its own Behavior (it can build the skill actor with `default_factory()` and
@@ -222,6 +225,11 @@ class Method(nn.Module):
 
     def prepare_update(self, batch: Dict[str, Tensor], agent) -> None:
         """Called at the start of every update with the batch (see 6)."""
+
+    @property
+    def behavior_ready(self) -> bool:
+        """Whether this update trains the behaviour (see 6). Default: always."""
+        return True
 
     def after_update(self, updates: int) -> None:
         """Called after the optimiser steps of an update (e.g. slow targets of a method)."""

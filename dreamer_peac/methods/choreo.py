@@ -34,18 +34,27 @@ Fine-tuning (choreo.py:340-350,502-514)
     LBS head, the explorer and the skill critic are dropped. A meta-controller pi(z | feat) over the K codes
     picks a skill at every step and the skill actor is fine-tuned by dynamics backprop
     (methods/meta.py `MetaSkillBehavior`, the official `MetaCtrlAC`, skill_utils.py:199-377); extrinsic
-    reward head, world-model grad heads [decoder], no reward normalisation, entropies 1e-4.
+    reward head, world-model grad heads [decoder], no reward normalisation, meta-controller entropy 1e-4.
+
+    Official forms (protocol.variant=official, the default), with the corrected ones of
+    protocol.variant=corrected (and symmetric):
+    * reward smoothing: `finetune_mode` turns it on, and each update turns it off for good once a replay
+      batch holds a raw reward > 1e-4; while it is on, no behaviour trains (choreo.py:342,492-499). Until
+      then, and during the seed frames (the first 4000 frames, choreo.py:379), the skill actor acts on a
+      random one-hot skill redrawn every method.skill_every (125, update_skill_every_step) agent steps and
+      at episode starts, not on the meta-controller's (choreo.py:379-411). Here the gate is a buffer
+      (`smoothing`, saved with the agent) read by `behavior_ready` and by the behaviour's `act`; the seed
+      frames need no test of their own, as updates (and so the gate's opening) start after them.
+      Corrected: the meta-controller acts and learns from the start (with dense DMC rewards the official
+      gate opens on the first batch anyway);
+    * the skill executor's loss has no entropy term (skill_utils.py:268,294, although finetune_mode sets
+      skill_actor_ent to 1e-4, choreo.py:344); corrected: model.actor_ent (1e-4).
 
 Source: the CEURL re-implementation (agent/choreo.py). The paper's own Choreographer numbers come from
 the authors' repository (mazpie/choreographer, PEAC appendix), which this code was not checked against.
 
-Deliberate differences from the official code:
-  * no "reward smoothing" in fine-tuning: the official skips all behaviour training until a replay batch
-    holds a reward > 1e-4, and until then (and during the 4000 seed frames) acts with the skill actor on a
-    random skill (choreo.py:379-411,492-499); here the meta-controller acts and learns from the start
-    (with dense DMC rewards the official gate opens on the first batch);
-  * the codebook EMA and the resampling use the update's pre-step encodings, committed after the update's
-    finiteness check (one parameter snapshot per update, agent.py).
+Deliberate difference from the official code: the codebook EMA and the resampling use the update's pre-step
+encodings, committed after the update's finiteness check (one parameter snapshot per update, agent.py).
 """
 from __future__ import annotations
 
@@ -55,10 +64,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..behavior import ActorCritic
+from ..behavior import ActorCritic, cat_inputs
 from ..nets import ScalarHead, StreamNorm, unit_normal_nll
 from .base import Method
-from .diayn import random_skills
+from .diayn import random_skills, resample_skills
+from .meta import MetaSkillBehavior
 from .urlb import knn_entropy
 
 Tensor = torch.Tensor
@@ -203,6 +213,20 @@ class ChoreoBehavior(ActorCritic):
         self.explorer.after_update(updates)
 
 
+class ChoreoFinetuneBehavior(MetaSkillBehavior):
+    """The meta-controller behaviour with the official reward-smoothing gate for acting (methods doc):
+    while extras["smoothing"] is True the skill actor follows the held random skill extras["skill"]."""
+
+    def act(self, feat, extras, state, mode):
+        if "smoothing" not in extras:
+            return super().act(feat, extras, state, mode)
+        chosen = self.choose_skill(feat, {}, mode)
+        skill = torch.where(extras["smoothing"], extras["skill"].to(chosen.dtype), chosen)   # no host sync
+        dist = self.actor(cat_inputs(feat, {"skill": skill}, self.extra_order))
+        action = dist.mode() if mode == "eval" else dist.rsample()
+        return action, {"skill": skill}, state
+
+
 class Choreographer(Method):
     name = "choreo"
     paper_name = "Choreographer"
@@ -211,6 +235,8 @@ class Choreographer(Method):
     summary = ("exploration + skills: LBS explorer, VQ codebook skills on deter, skill policy in "
                "imagination; meta-controller")
     official_finetune_heads = ("decoder",)                  # choreo.yaml grad_heads [decoder]
+    official_finetune_ent = 0.0       # the executor's loss has no entropy term (skill_utils.py:268,294)
+    finetune_ent_is_bug = True
 
     def __init__(self, cfg, feat_dim, act_dim, num_embodiments):
         super().__init__(cfg, feat_dim, act_dim, num_embodiments)
@@ -224,6 +250,16 @@ class Choreographer(Method):
             self.reward_norm = StreamNorm(mc.reward_norm_momentum, enabled=mc.reward_norm)
         self._staged_z = None
         self.register_buffer("skill_updates", torch.zeros((), dtype=torch.long))   # resampling clock
+        self.gated = not self.pretraining and self.official_forms
+        if self.gated:              # the official reward smoothing (module doc), on until a reward shows
+            self.register_buffer("smoothing", torch.ones((), dtype=torch.bool))
+        self._gate_open = False     # host mirror of ~smoothing (set in prepare_update)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "smoothing"
+        if self.gated and key not in state_dict:    # a checkpoint from before the gate existed: open
+            state_dict[key] = torch.zeros((), dtype=torch.bool)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ---- 1. losses ------------------------------------------------------------------------------
     def aux_groups(self):
@@ -281,6 +317,24 @@ class Choreographer(Method):
     def context_inputs(self, feat: Tensor) -> Dict[str, Tensor]:
         return {}                               # the meta-controller sees the feature only
 
+    def init_policy_state(self, batch_size, device):
+        if not self.gated:
+            return None
+        return dict(skill=torch.zeros(batch_size, self.num_skills, device=device),
+                    count=torch.full((batch_size,), self.cfg.method.skill_every, dtype=torch.long, device=device))
+
+    def policy_inputs(self, feat, obs, state, mode):
+        """Under the gate: a random one-hot skill, redrawn at episode starts and every method.skill_every
+        agent steps (choreo.py:322-338 init_meta / update_meta), and the gate itself."""
+        extras, out, state = super().policy_inputs(feat, obs, state, mode)
+        if not self.gated:
+            return extras, out, state
+        if state is None:
+            state = self.init_policy_state(feat.shape[0], feat.device)
+        skill, count = resample_skills(state["skill"], state["count"], obs["is_first"].to(feat.device),
+                                       self.cfg.method.skill_every)
+        return {**extras, "skill": skill, "smoothing": self.smoothing}, out, {**state, "skill": skill, "count": count}
+
     # ---- 4. hand-over ---------------------------------------------------------------------------
     def transfer_modules(self) -> List[str]:
         return super().transfer_modules() + ["method.skill_module"]
@@ -292,6 +346,18 @@ class Choreographer(Method):
     def make_behavior(self, default_factory):
         if self.pretraining:
             return ChoreoBehavior(self.cfg, self.feat_dim, self.act_dim, self.num_skills, self.actor_entropy)
-        from .meta import MetaSkillBehavior
-        return MetaSkillBehavior(self.cfg, self.feat_dim, self.num_skills, {}, default_factory,
-                                 self.actor_entropy)
+        return ChoreoFinetuneBehavior(self.cfg, self.feat_dim, self.num_skills, {}, default_factory,
+                                      self.actor_entropy)
+
+    def prepare_update(self, batch, agent) -> None:
+        """The gate opens for good on the first batch with a raw reward > 1e-4 (choreo.py:492); one host
+        sync per update while it is closed, none after."""
+        if not self.gated or self._gate_open:
+            return
+        if bool(self.smoothing) and bool((batch["reward"] > 1e-4).any()):
+            self.smoothing.fill_(False)
+        self._gate_open = not bool(self.smoothing)
+
+    @property
+    def behavior_ready(self) -> bool:
+        return not self.gated or self._gate_open

@@ -8,14 +8,23 @@ Pre-training
     networks   g(s): F -> K; h(g(s), g(s')): 2K -> K; p(w): K -> K; each a ReLU MLP with two U-unit hidden
                layers (U = F, method.baseline_units = 0), orthogonal init (cic.py:19-52); one Adam
                (method.skill_lr)
-    loss       on replay transitions (s, s', w) = (sg feat_t, sg feat_{t+1}, skill_t) inside an episode:
-                   q_i = p(w_i) / ||.||,  k_i = h(g(s_i), g(s'_i)) / ||.||   (project_skill true)
-                   L = mean_i -log( exp(q_i.k_i / tau) / sum_{j != i} exp(q_i.k_j / tau) ),  tau = 0.5
-               every other transition of the batch is a negative (cic.py:203-249; cic_dreamer.yaml:28-29)
-    reward     PBE(g(s)) over the imagined features, detached: log(1 + mean_{j<=k} max(d_j / M - clip, 0)),
-               k = 16, M the running mean of the distances (knn_rms true), clip 5e-4 (cic.py:278-288;
-               cic_dreamer.yaml:22-25; urlb.knn_entropy). No reward normalisation (momentum 1.0, :9,12);
-               actor entropy 0 (:13). The contrastive loss shapes g; only the entropy term is the reward.
+    loss       on replay pairs (s, s', w), q_i = p(w_i) / ||.||, k_i = h(g(s_i), g(s'_i)) / ||.|| (project_skill
+               true), tau = 0.5, every other pair of the batch a negative (cic.py:203-249; cic_dreamer.yaml:28-29):
+               official (protocol.variant=official), as released: every step t of the batch, s = feat_{t-1}
+               (a zero vector at t = 0, cic.py:236-237), s' = feat_t, w = the official replay's label of obs t
+               (methods/diayn.py `official_skill_labels`), and
+                   L = mean_i -log( exp(q_i.k_i / tau) / (max(sum_j exp(q_i.k_j / tau) - e^{1/tau}, 1e-6) + 1e-6) )
+               (cic.py:209-216: subtracting e^{1/tau} removes the positive only when q_i.k_i = 1);
+               corrected: the transitions t -> t+1 inside an episode, labelled skill_t, and the exact negatives
+                   L = mean_i -log( exp(q_i.k_i / tau) / sum_{j != i} exp(q_i.k_j / tau) )
+    reward     PBE over the imagined g(s), detached: log(1 + mean_{j<=k} max(d_j / M - clip, 0)), k = 16, M the
+               running mean of the distances (knn_rms true), clip 5e-4 (cic_dreamer.yaml:22-25;
+               urlb.knn_entropy). Official: the k-NN SOURCE row (t, b) is g of rollout b-1 at time t (a zero
+               vector for b = 0), the targets are all imagined g(s): the "previous state" shift goes along the
+               batch axis of the time-major sequence (cic.py:278-288), so rollout b is rewarded with rollout
+               b-1's entropy; corrected: source = target = g(imagined states), as in APT / APS. No reward
+               normalisation (momentum 1.0, :9,12); actor entropy 0 (:13). The contrastive loss shapes g;
+               only the entropy term is the reward.
     critic     successor features, V = psi(feat, w) . w (urlb.SFCritic; skill_utils.py:151-196)
 
 Fine-tuning (protocol.variant=official; method.diayn_finetune=auto|regress)
@@ -23,27 +32,25 @@ Fine-tuning (protocol.variant=official; method.diayn_finetune=auto|regress)
     update ONE skill is fixed among the K one-hot directions by the regression plain DIAYN uses
     (methods/diayn.py `regress_skill`; cic.py:159-201):
         z* = argmax_k mean_b( sum_t r[b,t] * sum_t log pi(a[b,t] | feat[b,t], e_k) )
-    and the actor-critic (SF critic, fresh) fine-tunes with z*. Under protocol.variant=symmetric the
-    meta-controller of methods/meta.py picks among the same K one-hots at every step.
+    official: the score as released, whose (B,1) x (B,) product broadcasts to B x B so the return weighting
+    cancels, score_k = mean(R) * mean(log pi_k) (cic.py:176,187-189); corrected: the per-window product.
+    The actor-critic (SF critic, fresh) fine-tunes with z*; actor entropy 0 under official (finetune_mode
+    sets keys the skill actor never reads, cic.py:97-103), model.actor_ent (1e-4) under corrected. Under
+    protocol.variant=symmetric the meta-controller of methods/meta.py picks among the same K one-hots.
 
-Deliberate differences from the official code:
-  * the denominator holds the negatives exactly, sum_{j != i}; the official subtracts the constant
-    e^{1/tau} from the full sum, which equals removing the positive only when q_i.k_i = 1 (cic.py:211-213);
-  * the official pairs s = feat_{t-1} with a zero vector at t = 0; here the t = 0 row (and any pair across
-    an episode start) is left out;
-  * the official PBE source is a copy shifted along the BATCH axis of the time-major imagined sequence (row
-    (t, b) is rollout b-1's state, cic.py:281-284); here source = target = g(imagined states), as in APT/APS;
-  * the official regression's return weighting broadcasts (B,1) x (B,) to B x B and cancels; the regression
-    here is plain DIAYN's, with the per-window return (methods/diayn.py).
+The official forms are the default (protocol.variant=official: the paper's numbers came from them); the
+corrected ones are protocol.variant=corrected (and symmetric).
 """
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .diayn import DIAYN
-from .urlb import SFSkillBaseline, orthogonal_init, particle_reward, prev_skill_pairs, relu_mlp
+from .diayn import DIAYN, official_skill_labels
+from .urlb import SFSkillBaseline, knn_entropy, orthogonal_init, particle_reward, prev_skill_pairs, relu_mlp
 
 Tensor = torch.Tensor
 
@@ -63,6 +70,21 @@ class CICNet(nn.Module):
 
     def key(self, feat: Tensor, next_feat: Tensor) -> Tensor:
         return self.pred_net(torch.cat([self.state_net(feat), self.state_net(next_feat)], -1)).float()
+
+
+def cic_loss_official(query: Tensor, key: Tensor, temp: float, eps: float = 1e-6) -> Tensor:
+    """The official contrastive loss as released (cic.py:203-216), (M, K), (M, K) -> (M,): the negatives are
+    the full sum of exp(q_i.k_j / tau) minus the constant e^{1/tau}, floored at eps, plus eps."""
+    q, k = F.normalize(query, dim=-1), F.normalize(key, dim=-1)
+    logits = q @ k.T / temp
+    neg = (logits.exp().sum(-1) - math.exp(1.0 / temp)).clamp(min=eps)
+    return torch.log(neg + eps) - (q * k).sum(-1) / temp
+
+
+def shifted_source(rep: Tensor) -> Tensor:
+    """(H+1, N, D) -> the official CIC k-NN source: row (t, b) holds rep[t, b-1], zeros at b = 0
+    (cic.py:281-282 shifts axis 1 of the time-major imagined sequence)."""
+    return torch.cat([torch.zeros_like(rep[:, :1]), rep[:, :-1]], 1)
 
 
 def cic_loss(query: Tensor, key: Tensor, temp: float, valid: Tensor = None) -> Tensor:
@@ -85,11 +107,21 @@ class CIC(SFSkillBaseline, DIAYN):
     reference = "Laskin et al. 2022, CIC: Contrastive Intrinsic Control for Unsupervised Skill Discovery"
     summary = "contrastive skill/transition loss; k-NN entropy reward of the learned state embedding"
     skill_net_cls = CICNet
+    official_finetune_ent = 0.0          # cic.py:97-103 (the wrong key): corrected forms use model.actor_ent
+    finetune_ent_is_bug = True
 
     # ---- 1. losses ------------------------------------------------------------------------------
     def pretrain_losses(self, post, batch):
         losses, metrics = {}, {}
         feat = post["feat"].detach()                                         # (B,T,F)
+        if self.official_forms:                                              # cic.py:234-244, all B*T rows
+            first = batch["is_first"].bool()[..., None]
+            prev = torch.cat([torch.zeros_like(feat[:, :1]), feat[:, :-1]], 1).masked_fill(first, 0.0)
+            q = self.skill_net.query(official_skill_labels(batch).flatten(0, 1))
+            k = self.skill_net.key(prev.flatten(0, 1), feat.flatten(0, 1))
+            losses["skill"] = cic_loss_official(q, k, self.cfg.method.cic_temp).mean()
+            metrics["cic_loss"] = losses["skill"].detach()
+            return losses, metrics
         skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
         rows = valid.flatten().bool()                                        # transitions inside episodes
         q = self.skill_net.query(skill.flatten(0, 1))                        # (M,K), M = B*(T-1)
@@ -104,5 +136,10 @@ class CIC(SFSkillBaseline, DIAYN):
     def intrinsic_reward(self, traj, wm):
         feat = traj["feat"].detach()                                         # (H+1,N,F)
         rep = self.skill_net.state_net(feat).float()                         # (H+1,N,K)
-        r = particle_reward(rep, self.cfg.method, self.knn_moments)         # (H+1,N)
+        if self.official_forms:     # source shifted along the rollout axis (module doc), targets all rep
+            mc = self.cfg.method
+            r = knn_entropy(shifted_source(rep).flatten(0, 1), mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log,
+                            self.knn_moments, target=rep.flatten(0, 1)).view(rep.shape[:2])
+        else:
+            r = particle_reward(rep, self.cfg.method, self.knn_moments)     # (H+1,N)
         return self.reward_norm(r), {"r_cic_entropy": r.mean()}

@@ -18,6 +18,13 @@ Pre-training (phase=pretrain)
     (skill[t] is the skill active at obs_t, action[t] led to obs_t) that is
         (feat[:, t], skill[:, t-1]) for t >= 1 where not is_first[:, t],
     which is the same pairing the imagined reward uses (feat[t], t >= 1, came from actions chosen under z).
+    The official replay stores with obs t the skill whose action produced it, and at an episode start the
+    skill drawn at the reset (dreamer_pretrain.py:223-269); its discriminator trains on ALL B*T steps
+    (diayn.py:153-165). Ours under protocol.variant=official (`official_skill_labels`): every step t,
+    labelled skill[:, t-1], and skill[:, t] where is_first[:, t] (step 0 of every window: the window's first
+    stored skill, which the official's equals unless a skill switch falls exactly there). Under corrected /
+    symmetric only the pairs above (t >= 1, not an episode start): obs 0's official label is a skill that
+    did not produce it.
 
     Plain DIAYN's trunk width is the feature size F (method.diayn_units=0, official: hidden_dim =
     wm.inp_size, CEURL agent/diayn.py:46); PEAC-DIAYN and DIAYN-Context use method.skill_units (50).
@@ -37,6 +44,10 @@ Fine-tuning (phase=finetune, also phase=train)
           z* = argmax_k mean_b( sum_t r[b,t] * sum_t log pi(a[b,t] | feat[b,t], z_k) )
       over a replay batch (a[b,t] is the stored action that led to obs t, paired with feat t as the
       official code pairs them), and the actor-critic fine-tunes with z* as its fixed skill input.
+      Under protocol.variant=official the score is the official one as released: its return (B,1) times
+      log pi (B,) broadcasts to B x B, so score_k = mean_b(R_b) * mean_b(log pi_k) and the return weighting
+      cancels (diayn.py:126,137-139, the same in cic.py:176,187-189 and lsd.py:131,142-144); corrected /
+      symmetric: the per-window product above.
     Skill-actor entropy in fine-tuning, NOT the pre-training method.actor_ent (PEAC-DIAYN's 0.1): the
     regressed skill's actor-critic uses model.actor_ent (1e-4, the official `finetune_mode`, diayn.py:60-65);
     a meta-controller's skill executor has NO entropy term, as the official executor loss
@@ -89,11 +100,22 @@ def resample_skills(skill: Tensor, count: Tensor, is_first: Tensor, every: int, 
     return skill, count
 
 
+def official_skill_labels(batch: Dict[str, Tensor]) -> Tensor:
+    """(B,T,K): the skill the official replay stores with obs t: the one whose action produced obs t (ours
+    at t-1), and at an episode start (every window's step 0) the skill stored there (ours at t)
+    (dreamer_pretrain.py:223-269). Used by the official forms of the replay skill losses."""
+    skill = batch["skill"].float()
+    prev = torch.cat([skill[:, :1], skill[:, :-1]], 1)
+    return torch.where(batch["is_first"].bool()[..., None], skill, prev)
+
+
 @torch.no_grad()
-def regress_skill(agent, batch: Dict[str, Tensor], num_skills: int) -> Tensor:
+def regress_skill(agent, batch: Dict[str, Tensor], num_skills: int, broadcast: bool = False) -> Tensor:
     """Official `regress_meta` (CEURL agent/diayn.py:113-151): the skill whose actor best explains the
     batch's actions, weighted by the episode-window return.
         score_k = mean_b( sum_t r[b,t] * sum_t log pi(a[b,t] | cat(feat[b,t], z_k)) ),  z* = onehot(argmax_k)
+    broadcast=True: the official score as released, whose (B,1) return times the (B,) log-likelihood is a
+    B x B product, score_k = mean_b(R_b) * mean_b(log pi_k) (diayn.py:126,137-139).
     batch: reward (B,T), action (B,T,A) and the observations; -> z* (K,) float32."""
     feat = agent.observe(batch)["feat"]                                      # (B,T,F)
     ret = batch["reward"].float().sum(1)                                     # (B,)
@@ -102,7 +124,7 @@ def regress_skill(agent, batch: Dict[str, Tensor], num_skills: int) -> Tensor:
     for k in range(num_skills):
         z = F.one_hot(torch.full(feat.shape[:-1], k, device=feat.device), num_skills).float()
         logp = agent.behavior.actor(torch.cat([feat, z], -1)).log_prob(action).sum(1)   # (B,)
-        scores.append((ret * logp).mean())
+        scores.append((ret[:, None] * logp[None, :]).mean() if broadcast else (ret * logp).mean())
     return F.one_hot(torch.stack(scores).argmax(), num_skills).float()
 
 
@@ -174,13 +196,18 @@ class DIAYN(Method):
             return losses, metrics
         feat = post["feat"].detach()                                         # (B,T,F)
         skill_logits, emb_logits = self.skill_net(feat)
-        # label feat[t] with the skill that chose the action leading to it: skill[t-1] (see module doc)
-        labels = batch["skill"][:, :-1].argmax(-1).long()                    # (B,T-1)
-        valid = (~batch["is_first"][:, 1:].bool()).float()                   # (B,T-1)
-        ce = F.cross_entropy(skill_logits[:, 1:].flatten(0, 1), labels.flatten(), reduction="none")
+        if self.official_forms:     # every step, with the official replay's labels (module doc)
+            labels = official_skill_labels(batch).argmax(-1).long()          # (B,T)
+            valid = torch.ones(labels.shape, device=labels.device)
+            logits = skill_logits
+        else:   # label feat[t] with the skill that chose the action leading to it: skill[t-1] (module doc)
+            labels = batch["skill"][:, :-1].argmax(-1).long()                # (B,T-1)
+            valid = (~batch["is_first"][:, 1:].bool()).float()               # (B,T-1)
+            logits = skill_logits[:, 1:]
+        ce = F.cross_entropy(logits.flatten(0, 1), labels.flatten(), reduction="none")
         denom = valid.sum().clamp(min=1)
         skill_ce = (ce * valid.flatten()).sum() / denom
-        correct = (skill_logits[:, 1:].argmax(-1) == labels).float()
+        correct = (logits.argmax(-1) == labels).float()
         metrics["skill_ce"] = skill_ce.detach()
         metrics["skill_acc"] = ((correct * valid).sum() / denom).detach()
         loss = skill_ce
@@ -261,7 +288,7 @@ class DIAYN(Method):
         if not self.regress or getattr(self, "_solved_seen", False):
             return                  # one host sync per run at most (not per update)
         if not bool(self.solved):
-            self.solved_skill.copy_(regress_skill(agent, batch, self.num_skills))
+            self.solved_skill.copy_(regress_skill(agent, batch, self.num_skills, broadcast=self.official_forms))
             self.solved.fill_(True)
         self._solved_seen = True
 

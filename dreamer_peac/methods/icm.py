@@ -11,11 +11,14 @@ world model's embeddings, as in CEURL DMC_image/agent/icm.py (configs/agent/icm_
                prediction on the imagined feature (with gradient), normalised by a running mean |r|
                (momentum 0.95, icm_dreamer.yaml:8). Actor entropy 0 (icm_dreamer.yaml:9).
 
+Step 0 of each window has no ICM target. Official (protocol.variant=official, the default): the constant 1
+is written into reward[:, 0] (icm.py:102-103) and the head regresses it with the rest, over all B*T steps;
+corrected (protocol.variant=corrected, symmetric): step 0 (and any step that starts an episode) is masked
+out of the head's regression.
+
 Deliberate differences from the official code:
   * the inverse model is left out: the official builds it but its loss is commented out (icm.py:68), so
     it never trains and plays no part;
-  * the official writes the constant 1 into reward[:, 0] (icm.py:102) and regresses it; here step 0 (and
-    every step that starts an episode) has no ICM target and is masked out of the head's regression;
   * all losses come from one parameter snapshot (agent.py), so the replay reward uses the forward model
     before this update's step, not after it.
 Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
@@ -68,8 +71,11 @@ class ICM(ReplayRewardHead, ExplorationBaseline):
         err = icm_error(self.icm, embed, batch["action"])                    # (B,T-1)
         losses["icm"] = masked_mean(err, valid)
         target = torch.log1p(self.cfg.method.icm_scale * err.detach())       # r_{t+1}
-        head_post = {"feat": post["feat"][:, 1:]}
-        losses["intr_head"] = self.intr_head_loss(head_post, target, valid)
+        if self.official_forms:     # reward[:, 0] = 1, the head regresses every step (icm.py:102-103)
+            one = torch.ones_like(target[:, :1])
+            losses["intr_head"] = self.intr_head_loss(post, torch.cat([one, target], 1), torch.cat([one, valid], 1))
+        else:
+            losses["intr_head"] = self.intr_head_loss({"feat": post["feat"][:, 1:]}, target, valid)
         metrics["icm_error"] = losses["icm"].detach()
         metrics["r_icm_replay"] = masked_mean(target, valid).detach()
         return losses, metrics

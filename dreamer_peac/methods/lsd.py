@@ -8,28 +8,33 @@ Pre-training
                (lsd.py:18-34; spectral_utils.py; torch.nn.utils.parametrizations.spectral_norm here), so phi
                is 1-Lipschitz; its own Adam (method.skill_lr)
     mask       m(z) = (z - mean(z)) * K / (K - 1): +1 on the active skill, -1/(K-1) elsewhere
-    loss       on replay transitions inside an episode, labelled with the skill that chose the action:
-                   L = -mean_t (phi(sg feat_{t+1}) - phi(sg feat_t)) . m(z_t)        (lsd.py:189-208)
-    reward     in imagination, the same quantity along TIME, with gradient into the imagined features:
+    loss       on replay transitions t -> t+1 (lsd.py:189-208):
+                   L = -sum_t (phi(sg feat_{t+1}) - phi(sg feat_t)) . m(z_t) / n
+               official (protocol.variant=official), as released: z_t is the official replay's label of obs
+               t (methods/diayn.py `official_skill_labels`), the skill that produced obs t, not the one that
+               chose the action of t -> t+1 (off by one at skill switches), and n = B*T (the last step's zero
+               difference counted); corrected: z_t = skill_t, the skill that chose that action, and n the
+               transitions inside an episode
+    reward     with gradient into the imagined features, then a running mean-|r| normalisation (momentum 0.95,
+               lsd.yaml:14); actor entropy 0.1 (lsd.yaml:9,15); scalar critic over cat(feat, z) (lsd.py:45-47).
+               official, as released (lsd.py:172-187): the "next state" is taken along the BATCH axis of the
+               time-major imagined sequence, so rollout b at time t is rewarded with the difference to the
+               NEIGHBOURING rollout b+1 (0 for the last rollout):
+                   r[t, b] = lsd_scale * (phi(feat[t, b+1]) - phi(feat[t, b])) . m(z_b)
+               corrected: the difference along time, credited to the step that arrives at feat_t (the
+               repository's reward convention, behavior.py, as Plan2Explore's):
                    r_t = lsd_scale * (phi(feat_t) - phi(feat_{t-1})) . m(z),  t >= 1;  r_0 = 0
-               (lsd.py:172-187), then a running mean-|r| normalisation (momentum 0.95, lsd.yaml:14);
-               actor entropy 0.1 (lsd.yaml:9,15); scalar critic over cat(feat, z) (lsd.py:45-47)
 
 Fine-tuning (protocol.variant=official; method.diayn_finetune=auto|regress)
-    copied: the world model parts, the skill actor and phi (then frozen, unused). On the first update ONE
-    skill is fixed by plain DIAYN's regression (methods/diayn.py `regress_skill`; lsd.py:114-156) and the
-    actor-critic fine-tunes with it; actor entropy model.actor_ent (1e-4, lsd.py:64-70). Under
+    copied: the world model parts, the skill actor and phi (then frozen, unused; the official does not
+    copy it, which changes nothing). On the first update ONE skill is fixed by plain DIAYN's regression
+    (methods/diayn.py `regress_skill`; lsd.py:114-156), official: with its B x B broadcast score
+    (lsd.py:131,142-144, see methods/cic.py); corrected: the per-window product. The actor-critic
+    fine-tunes with it; actor entropy model.actor_ent (1e-4, lsd.py:64-70, the right key here). Under
     protocol.variant=symmetric the meta-controller of methods/meta.py picks the skill at every step.
 
-Deliberate differences from the official code:
-  * the official reward shifts along the BATCH axis of the time-major imagined sequence, so it rewards the
-    difference between neighbouring rollouts (lsd.py:176-181); here it is the difference along time;
-  * r_t is credited to the step that arrives at feat_t (r_0 = 0), the repository's reward convention
-    (behavior.py), as Plan2Explore's reward is; the official puts the t -> t+1 difference at index t;
-  * the loss pairs each transition with the skill that chose its action (methods/diayn.py pairing), where
-    the official's z_t is off by one at skill switches; transitions across episode starts are left out;
-  * phi is copied from the snapshot (the official does not copy it; it is unused in fine-tuning either way);
-  * the regression's return weighting is not broadcast away (see methods/cic.py).
+The official forms are the default (protocol.variant=official: the paper's numbers came from them); the
+corrected ones are protocol.variant=corrected (and symmetric).
 """
 from __future__ import annotations
 
@@ -37,7 +42,7 @@ import torch
 from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm
 
-from .diayn import DIAYN
+from .diayn import DIAYN, official_skill_labels
 from .urlb import SkillBaseline, masked_mean, orthogonal_init, prev_skill_pairs
 
 Tensor = torch.Tensor
@@ -79,8 +84,13 @@ class LSD(SkillBaseline, DIAYN):
         losses, metrics = {}, {}
         phi = self.skill_net(post["feat"].detach())                          # (B,T,K)
         skill, valid = prev_skill_pairs(batch)                               # (B,T-1,K), (B,T-1)
+        if self.official_forms:     # lsd.py:197-207: label z_t of obs t, mean over all B*T rows
+            skill = official_skill_labels(batch)[:, :-1]
         gain = ((phi[:, 1:] - phi[:, :-1]) * skill_mask(skill)).sum(-1)      # (B,T-1)
-        losses["skill"] = -masked_mean(gain, valid)
+        if self.official_forms:
+            losses["skill"] = -(gain * valid).sum() / phi[..., 0].numel()
+        else:
+            losses["skill"] = -masked_mean(gain, valid)
         metrics["lsd_gain"] = -losses["skill"].detach()
         return losses, metrics
 
@@ -88,6 +98,10 @@ class LSD(SkillBaseline, DIAYN):
     def intrinsic_reward(self, traj, wm):
         phi = self.skill_net(traj["feat"])                                   # (H+1,N,K), with gradient
         mask = skill_mask(traj["extras"]["skill"].float())[None]             # (1,N,K)
+        if self.official_forms:     # along the rollout axis, 0 for the last rollout (module doc)
+            diff = torch.cat([phi[:, 1:] - phi[:, :-1], torch.zeros_like(phi[:, :1])], 1)
+            r = self.cfg.method.lsd_scale * (diff * mask).sum(-1)           # (H+1,N)
+            return self.reward_norm(r), {"r_lsd": r.detach().mean()}
         r = ((phi[1:] - phi[:-1]) * mask).sum(-1)                            # (H,N): r_1..r_H
         r = self.cfg.method.lsd_scale * torch.cat([torch.zeros_like(r[:1]), r], 0)
         return self.reward_norm(r), {"r_lsd": r.detach().mean()}

@@ -118,6 +118,8 @@ class MetaSkillBehavior(SlowCritic, nn.Module):
 
     # ---- learning --------------------------------------------------------------------------------
     def losses(self, wm, method, start: Dict[str, Tensor]):
+        if not method.behavior_ready:                          # e.g. Choreographer's reward-smoothing gate
+            return {}, {}
         m = self.cfg
         reinforce = m.actor_grad == "reinforce"
 

@@ -12,11 +12,17 @@ DMC_image/agent/rnd.py (configs/agent/rnd_dreamer.yaml).
                head on sg(feat_t); imagined reward = that head's prediction (gradient into the imagined
                feature). No reward normalisation (momentum 1.0, rnd_dreamer.yaml:8); actor entropy 0 (:9).
 
-Deliberate differences from the official code:
-  * the official forward pass writes the normalised image back into the batch, so its reward pass
-    normalises twice (rnd.py:55,122-125); here both use the image normalised once;
-  * the frozen target gets no weight decay (the official optimiser also shrinks it by (1 - 1e-6) a step);
-  * one parameter snapshot per update (agent.py): the replay reward uses the predictor before its step.
+Official forms (protocol.variant=official, the default), with the corrected ones of protocol.variant=corrected
+(and symmetric):
+  * the official forward pass writes the normalised image back into the batch dict, so the reward pass
+    normalises the normalised image again, with that image's own batch statistics (rnd.py:55,122-125):
+    the loss uses err(x), the reward err(clamp(BN(x), -5, 5)); corrected: both use x, normalised once;
+  * the official optimiser is handed all RND parameters, the frozen target's included, and its weight decay
+    p <- (1 - wd) p runs over every one of them (rnd.py:87, dreamer_utils.py:684-690), so the target
+    shrinks by (1 - model.weight_decay) at every update (here after the update's steps); corrected: the
+    target stays as initialised.
+Deliberate difference: one parameter snapshot per update (agent.py): the replay reward uses the predictor
+before its step.
 Pixels only (model.obs=pixels), like the official (obs_shape hard-coded to (3, 64, 64), rnd.py:76).
 Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
 """
@@ -32,11 +38,14 @@ from .urlb import ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogo
 Tensor = torch.Tensor
 
 
+def batch_normalise(x: Tensor, clip: float = 5.0) -> Tensor:
+    """(N,3,H,W) float -> per-channel normalised with the batch's own statistics, clamped to [-clip, clip]."""
+    return F.batch_norm(x, None, None, training=True, momentum=0.0, eps=1e-5).clamp(-clip, clip)
+
+
 def normalise_pixels(image: Tensor, clip: float = 5.0) -> Tensor:
     """uint8 (N,3,H,W) -> per-channel batch-normalised floats clamped to [-clip, clip]."""
-    x = preprocess_image(image)
-    x = F.batch_norm(x, None, None, training=True, momentum=0.0, eps=1e-5)
-    return x.clamp(-clip, clip)
+    return batch_normalise(preprocess_image(image), clip)
 
 
 class RNDNet(nn.Module):
@@ -81,6 +90,13 @@ class RND(ReplayRewardHead, ExplorationBaseline):
     def frozen_modules(self):
         return super().frozen_modules() + (["method.target"] if self.pretraining else [])
 
+    def after_update(self, updates: int) -> None:
+        super().after_update(updates)
+        decay = self.cfg.model.weight_decay
+        if self.pretraining and self.official_forms and decay:   # the frozen target decays too (module doc)
+            with torch.no_grad():
+                torch._foreach_mul_(list(self.target.parameters()), 1.0 - decay)
+
     def pretrain_losses(self, post, batch):
         losses, metrics = {}, {}
         image = batch["image"]                                               # (B,T,3,H,W) uint8
@@ -88,6 +104,9 @@ class RND(ReplayRewardHead, ExplorationBaseline):
         x = normalise_pixels(image.flatten(0, 1))
         err = rnd_error(self.predictor, self.target, x).view(B, T)           # (B,T)
         losses["rnd"] = err.mean()
+        if self.official_forms:     # the reward pass normalises the normalised image again (module doc)
+            with torch.no_grad():
+                err = rnd_error(self.predictor, self.target, batch_normalise(x)).view(B, T)
         _, var = self.err_moments.update(err)
         target = self.cfg.method.rnd_scale * err.detach() / (var.sqrt() + 1e-8)
         losses["intr_head"] = self.intr_head_loss(post, target, torch.ones_like(target))
