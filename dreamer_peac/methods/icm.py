@@ -22,10 +22,23 @@ Deliberate differences from the official code:
   * all losses come from one parameter snapshot (agent.py), so the replay reward uses the forward model
     before this update's step, not after it.
 Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
+
+The maths both backbones share: `forward_error` (the L2 norm of the forward model's miss) and
+`curiosity_reward` r = log(1 + scale * err). On the state-based DDPG backbone (`ICMState`, CEURL DMC_state
+agent/icm.py, icm.yaml:19; state-ddpg-facts.md section 5) the adapter feeds them the raw states:
+    forward    f(o_t, a_t) -> o_{t+3}: Linear(D+A -> U) ReLU Linear(U -> D), U = ddpg.hidden (icm.py:15-17)
+    inverse    g(o_t, o_{t+3}) -> a_t: Linear(2D -> U) ReLU Linear(U -> A) tanh (icm.py:19-22), trained
+               here (the DDPG loss has it, icm.py:64); both orthogonal-initialised (icm.py:24)
+    loss       mean ||o_{t+3} - f(o_t, a_t)||_2 + mean ||a_t - g(o_t, o_{t+3})||_2, one Adam (icm.py:55,59-72)
+    reward     log(1 + method.icm_scale * ||o_{t+3} - f(o_t, a_t)||_2) after that step (icm.py:79-84,101-106);
+               o_{t+3} is the n-step sampler's next_obs
 """
 from __future__ import annotations
 
 import torch
+from torch import nn
+
+from .explore_state import ExplorationState
 
 from .urlb import (ExplorationBaseline, ReplayRewardHead, embed_sizes, masked_mean, next_step_valid,
                    orthogonal_init, relu_mlp)
@@ -44,10 +57,19 @@ class ForwardModel(torch.nn.Module):
         return self.net(torch.cat([embed, action.to(embed.dtype)], -1))
 
 
+def forward_error(model: ForwardModel, x: Tensor, action: Tensor, target: Tensor) -> Tensor:
+    """||target - f(x, action)||_2 over the last dim: (..., E), (..., A), (..., E) -> (...)."""
+    return (target.float() - model(x, action).float()).norm(dim=-1)
+
+
+def curiosity_reward(err: Tensor, scale: float) -> Tensor:
+    """ICM's reward of a forward error: log(1 + scale * err)."""
+    return torch.log1p(scale * err)
+
+
 def icm_error(model: ForwardModel, embed: Tensor, action: Tensor) -> Tensor:
     """||e_{t+1} - f(e_t, a_{t+1})||_2 for a (B,T,E) embedding and (B,T,A) action batch -> (B, T-1)."""
-    pred = model(embed[:, :-1], action[:, 1:])
-    return (embed[:, 1:].float() - pred.float()).norm(dim=-1)
+    return forward_error(model, embed[:, :-1], action[:, 1:], embed[:, 1:])
 
 
 class ICM(ReplayRewardHead, ExplorationBaseline):
@@ -70,7 +92,7 @@ class ICM(ReplayRewardHead, ExplorationBaseline):
         valid = next_step_valid(batch)                                       # (B,T-1)
         err = icm_error(self.icm, embed, batch["action"])                    # (B,T-1)
         losses["icm"] = masked_mean(err, valid)
-        target = torch.log1p(self.cfg.method.icm_scale * err.detach())       # r_{t+1}
+        target = curiosity_reward(err.detach(), self.cfg.method.icm_scale)   # r_{t+1}
         if self.official_forms:     # reward[:, 0] = 1, the head regresses every step (icm.py:102-103)
             one = torch.ones_like(target[:, :1])
             losses["intr_head"] = self.intr_head_loss(post, torch.cat([one, target], 1), torch.cat([one, valid], 1))
@@ -79,3 +101,43 @@ class ICM(ReplayRewardHead, ExplorationBaseline):
         metrics["icm_error"] = losses["icm"].detach()
         metrics["r_icm_replay"] = masked_mean(target, valid).detach()
         return losses, metrics
+
+
+# ---- the state-based DDPG adapter ------------------------------------------------------------------
+class InverseModel(nn.Module):
+    """g(o_t, o_{t+3}) -> predicted a_t in (-1, 1). (B,D), (B,D) -> (B,A)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, units: int):
+        super().__init__()
+        self.net = orthogonal_init(relu_mlp(2 * obs_dim, act_dim, units, 1))
+
+    def forward(self, obs: Tensor, next_obs: Tensor) -> Tensor:
+        return torch.tanh(self.net(torch.cat([obs, next_obs], -1)))
+
+
+class ICMState(ExplorationState):
+    """ICM on the DDPG backbone (module doc)."""
+
+    name = "icm"
+    paper_name = "ICM"
+    reference = ICM.reference
+    summary = "forward-model error log(1 + ||f(s, a) - s'||); the inverse model trains beside it"
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        self.icm = ForwardModel(obs_dim, act_dim, self.width)
+        self.inverse = InverseModel(obs_dim, act_dim, self.width)
+
+    def groups(self):
+        return {"icm": (["icm", "inverse"], self.lr())}
+
+    def losses(self, batch):
+        fwd = forward_error(self.icm, batch["obs"], batch["action"], batch["next_obs"])       # (B,)
+        inv = (batch["action"].float() - self.inverse(batch["obs"], batch["next_obs"]).float()).norm(dim=-1)
+        metrics = dict(icm_forward_error=fwd.detach().mean(), icm_inverse_error=inv.detach().mean())
+        return {"icm": fwd.mean() + inv.mean()}, metrics, None
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        err = forward_error(self.icm, batch["obs"], batch["action"], batch["next_obs"])
+        return curiosity_reward(err, self.cfg.method.icm_scale), {}

@@ -25,12 +25,26 @@ Deliberate difference: one parameter snapshot per update (agent.py): the replay 
 before its step.
 Pixels only (model.obs=pixels), like the official (obs_shape hard-coded to (3, 64, 64), rnd.py:76).
 Fine-tuning: a plain Dreamer on the extrinsic reward (urlb.ExplorationBaseline).
+
+The maths both backbones share: `rnd_error` and `rnd_reward` r = scale * err / (sqrt(S) + 1e-8), S the
+running variance of err (updated with this batch first). On the state-based DDPG backbone (`RNDState`,
+CEURL DMC_state agent/rnd.py, rnd.yaml:17,20; state-ddpg-facts.md section 5) the adapter feeds them states:
+    input      x = clamp(BN(o_t), -5, 5): BatchNorm1d(D, affine=False) always in training mode, i.e. the
+               batch's own statistics (rnd.py:161-165,182-185), once per pass (no double normalisation)
+    networks   g and g* = Linear(D -> U) ReLU Linear(U -> U) ReLU Linear(U -> rnd_rep_dim), U = ddpg.hidden,
+               separate orthogonal inits, g* frozen (rnd.py:166-180); one Adam on g (rnd.py:204)
+    loss       mean err(x_t) (rnd.py:208-219)
+    reward     rnd_reward(err(x_t)) with the predictor after its step, on o_t, not on o_{t+3}
+               (rnd.py:228-233,246-251); the running moments start at M = 0, S = 1, n = 1e-4
+               (utils.py:257-276) and move once per update
 """
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .explore_state import ExplorationState
 
 from ..nets import ConvEncoder, preprocess_image
 from .urlb import ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogonal_init, relu_mlp, units_or
@@ -67,6 +81,13 @@ def rnd_error(predictor: nn.Module, target: nn.Module, x: Tensor) -> Tensor:
     with torch.no_grad():
         goal = target(x).float()
     return (predictor(x).float() - goal).square().mean(-1)
+
+
+def rnd_reward(err: Tensor, moments: RunningMoments, scale: float) -> Tensor:
+    """scale * err / (sqrt(S') + 1e-8), S' the running variance after `moments.update(err)` (no mean is
+    subtracted, CEURL rnd.py). `moments` keeps the update pending until its commit()."""
+    _, var = moments.update(err)
+    return scale * err.detach() / (var.sqrt() + 1e-8)
 
 
 class RND(ReplayRewardHead, ExplorationBaseline):
@@ -107,9 +128,45 @@ class RND(ReplayRewardHead, ExplorationBaseline):
         if self.official_forms:     # the reward pass normalises the normalised image again (module doc)
             with torch.no_grad():
                 err = rnd_error(self.predictor, self.target, batch_normalise(x)).view(B, T)
-        _, var = self.err_moments.update(err)
-        target = self.cfg.method.rnd_scale * err.detach() / (var.sqrt() + 1e-8)
+        target = rnd_reward(err, self.err_moments, self.cfg.method.rnd_scale)
         losses["intr_head"] = self.intr_head_loss(post, target, torch.ones_like(target))
         metrics["rnd_error"] = losses["rnd"].detach()
         metrics["r_rnd_replay"] = target.mean()
         return losses, metrics
+
+
+# ---- the state-based DDPG adapter ------------------------------------------------------------------
+def normalise_states(obs: Tensor, clip: float = 5.0) -> Tensor:
+    """(B,D) states -> per-dimension normalised with the batch's own statistics (biased variance, eps
+    1e-5: BatchNorm1d(affine=False) in training mode), clamped to [-clip, clip]."""
+    return F.batch_norm(obs.float(), None, None, training=True, momentum=0.0, eps=1e-5).clamp(-clip, clip)
+
+
+class RNDState(ExplorationState):
+    """RND on the DDPG backbone (module doc)."""
+
+    name = "rnd"
+    paper_name = "RND"
+    reference = RND.reference
+    summary = "prediction error of a frozen random network on batch-normalised states"
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        rep = cfg.method.rnd_rep_dim
+        self.predictor = orthogonal_init(relu_mlp(obs_dim, rep, self.width, 2))
+        self.target = orthogonal_init(relu_mlp(obs_dim, rep, self.width, 2)).requires_grad_(False)
+        self.err_moments = RunningMoments()
+
+    def groups(self):
+        return {"rnd": (["predictor"], self.lr())}
+
+    def losses(self, batch):
+        err = rnd_error(self.predictor, self.target, normalise_states(batch["obs"]))          # (B,)
+        return {"rnd": err.mean()}, {"rnd_error": err.detach().mean()}, None
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        err = rnd_error(self.predictor, self.target, normalise_states(batch["obs"]))
+        r = rnd_reward(err, self.err_moments, self.cfg.method.rnd_scale)
+        self.err_moments.commit()   # a non-finite update stops the run; its checkpoint predates this
+        return r, {"rnd_error_std": self.err_moments.var.sqrt().float()}
