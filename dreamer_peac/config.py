@@ -152,7 +152,20 @@ class MethodConfig:
     icm_scale: float = 1.0           # r = log(1 + icm_scale * ||forward error||) (icm_dreamer.yaml:10)
     rnd_scale: float = 1.0           # rnd_dreamer.yaml:11
     rnd_rep_dim: int = 512           # rnd_dreamer.yaml:12
-    p2e_models: int = 5              # Plan2Explore ensemble size (plan2explore.py:13)
+    p2e_models: int = 5              # Plan2Explore ensemble size (plan2explore.py:13); also Disagreement's on
+                                     # backbone=ddpg (DMC_state disagreement.py:12)
+    # state-based exploration baselines (backbone=ddpg, CEURL DMC_state configs/agent/<name>.yaml): their
+    # networks' width is ddpg.hidden; the official quirks are the defaults, each fix an option
+    lbs_pred_pairwise: bool = True   # DDPG LBS / LBS-Context KL regressor, as coded: each prediction against
+                                     # every KL of the batch, summed (a (B,1)-vs-(B,) broadcast, lbs.py:108);
+                                     # false: each against its own KL
+    proto_pred_dim: int = 128        # ProtoRL (proto.yaml:22-28): predictor output size
+    proto_proj_dim: int = 512        #   projector hidden width
+    proto_num: int = 512             #   number of prototypes
+    proto_tau: float = 0.1           #   softmax temperature
+    proto_topk: int = 3              #   reward = distance to the k-th nearest queue entry
+    proto_queue: int = 2048          #   candidate queue size (a multiple of proto_num)
+    proto_target_tau: float = 0.05   #   Polyak rate of the target predictor (encoder_target_tau)
     knn_k: int = 12                  # particle-entropy reward (APT, APS, CIC): k nearest neighbours
     knn_avg: bool = True             # mean over the k distances (else the k-th only)
     knn_rms: bool = False            # divide the distances by their running mean
