@@ -146,6 +146,22 @@ class MethodConfig:
     diayn_finetune: str = "auto"     # plain DIAYN fine-tuning: "regress" (official regress_meta: one fixed
                                      # skill), "meta" (the meta-controller); auto = regress under
                                      # protocol.variant=official, meta under symmetric
+    # state-based skill baselines (backbone=ddpg; configs/ddpg/method/<name>.yaml, CEURL DMC_state
+    # configs/agent/<name>.yaml); the official quirks are the defaults, each fix an option
+    aps_init_steps: int = 4096       # APS fine-tuning: least-squares task from this step on (num_init_steps)
+    aps_copy_phi: bool = False       # APS hand-over: also copy phi (the official init_from leaves it fresh
+                                     # and untrained, so its regression runs on random features: a bug)
+    cic_knn_norm: str = "var"        # CIC's k-NN normaliser: "var" (official: the running variance,
+                                     # cic.py:92-99) | "mean" (the PBE of APT / APS)
+    smm_pred_lr: float = 1e-3        # SMM z-predictor Adam (smm.yaml sp_lr)
+    smm_vae_lr: float = 1e-2         # SMM VAE Adam (smm.yaml vae_lr)
+    smm_vae_beta: float = 0.5        # SMM VAE KL weight (smm.yaml vae_beta)
+    smm_state_ent: float = 1.0       # SMM reward = state_ent * h(s|z) + latent_ent * log K
+    smm_latent_ent: float = 1.0      #   + latent_cond_ent * CE(z | s) (smm.py:261-267); the official +CE
+    smm_latent_cond_ent: float = 1.0  #   rewards the predictor's error; -1.0 gives the SMM paper's +log q(z|s)
+    becl_updates: int = 3            # BeCL contrastive updates per agent update, each on its own batch
+    becl_temp: float = 0.5           # BeCL InfoNCE temperature (becl.yaml temperature)
+    becl_skill: int = -1             # BeCL fine-tuning skill index; -1: drawn once at construction (becl.py:47)
     # baselines (issue 11): ICM, RND, Plan2Explore, APT, APS, CIC, LSD (configs/method/<name>.yaml)
     baseline_units: int = 0          # hidden width of the baselines' networks; 0 = the official width (the
                                      # embedding size E for ICM/P2E/RND, the feature size F for APS/CIC/LSD)
@@ -248,6 +264,9 @@ class DDPGConfig:
     init_critic: bool = True         # fine-tuning copies the critic trunk (ddpg.yaml:21, ddpg.py:199-204)
     history: int = 10                # PEAC: (obs, action) pairs of history before o_t (peac.yaml his_o_a)
     context_hidden: int = 0          # PEAC GRU width; 0 = hidden (peac.py:12-31)
+    skill_record: str = "official"   # the skill replay stores at o_t: "official" (the one before this step's
+                                     # redraw, as the official pairs them, replay_buffer.py:162-166) |
+                                     # "acted" (the one that chose a_t); see ddpg/method.py SkillState
 
 
 @dataclass
@@ -389,6 +408,8 @@ def validate(cfg: Config) -> None:
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
         "model.decoder.out_act": ("elu", "linear"),
         "method.diayn_finetune": ("auto", "regress", "meta"),
+        "method.cic_knn_norm": ("var", "mean"),
+        "ddpg.skill_record": ("official", "acted"),
         "protocol.variant": ("official", "symmetric", "corrected"),
         "backbone": ("dreamer", "ddpg"),
     }

@@ -1,15 +1,24 @@
 """DDPGAgent: the state-based DDPG of the official code behind the agent contract (dreamer_peac/backbones.py).
 
 update(batch), in order (CEURL DMC_state agent/ddpg.py:292-323, agent/peac.py:78-127):
-    1. the method's losses and Adam steps (pre-training; fine-tuning only where it keeps training), with
-       the intrinsic reward taken before its step (PEAC) or after it (the curiosity baselines)
+    0. the method's `prepare_update` (APS fine-tuning: its least-squares task)
+    1. the method's losses and Adam steps (pre-training; fine-tuning only where it keeps training), one
+       round per batch of `method.loss_batches` (BeCL: 3), with the intrinsic reward taken before its
+       step (PEAC, SMM) or after it (the curiosity and skill baselines)
     2. critic: y = r + discount * min(Q1', Q2')(s', a'), a' = clip-noised mu(s') of the ONLINE actor
        (there is no actor target); loss = MSE(Q1, y) + MSE(Q2, y); Adam step
     3. actor: -mean(min(Q1, Q2)(s, a~)), a~ = clip-noised mu(s), through the stepped critic; Adam step
-    4. critic target <- tau * critic + (1 - tau) * target
+    4. critic target <- tau * critic + (1 - tau) * target; then `method.after_update()`
     r is the intrinsic reward in pre-training and the replay's n-step extrinsic sum otherwise;
     discount = gamma^n (the env discount is 1 through the time limit, 0 after a terminal state).
-Acting: explore = mu + std * eps (no clip), eval = mu, random = U(-1, 1). Nothing here touches files or envs.
+    The actor and critic see cat(s, meta) where the method has a meta (a skill, `method.batch_meta`).
+Batches (`batches`): one item per update from the n-step sampler, update u's own batch from the next shard
+in turn; a method's `batch_plan(u)` adds extra batches drawn just before / after it from the following
+shards (stacked under before/<key>, after/<key>), as the official agents pull them from one loader.
+Acting: explore = mu + std * eps (no clip), eval = mu, random = U(-1, 1); the actor input carries the
+method's meta (`method.policy_inputs`). An evaluation call is told apart by the agent's update count and
+loads: the first eval-mode episode start after any update or load calls `method.new_eval_call` (one skill
+for every episode of the call, as the official eval). Nothing here touches files or envs.
 """
 from __future__ import annotations
 
@@ -21,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..backbones import NonFiniteLossError
+from .method import StateMethod
 from .nets import Actor, Critic, noisy_action
 
 Tensor = torch.Tensor
@@ -57,6 +67,8 @@ class DDPGAgent:
             self.optims[f"method/{g}"] = torch.optim.Adam(params, lr=lr)
         self.updates = 0
         self.precision = "fp32"
+        self._loads = 0            # load_state_dict / load_pretrained calls: a new evaluation call after any
+        self._eval_key = None      # (updates, loads) of the last evaluation call
 
     # ---- the sampler this backbone trains on -------------------------------------------------------
     @property
@@ -73,9 +85,39 @@ class DDPGAgent:
         a = self._sample_args()
         return replay.nstep_ready(a["nstep"], a["history"], a["shards"])
 
+    def _plan(self, update: int) -> Tuple[int, int]:
+        before, after = self.method.batch_plan(update)
+        return int(before), int(after)
+
     def batches(self, replay, start: int = 0, prefetch: int = 2):
-        """Batches for updates start, start+1, ...: with ddpg.shards = K, update u samples shard u % K."""
-        return replay.nstep_dataset(start=start, device=self.device, prefetch=prefetch, **self._sample_args())
+        """Batches for updates start, start+1, ...: with ddpg.shards = K, the j-th sampler batch of the run
+        comes from shard j % K; update u takes 1 + before + after of them (`method.batch_plan(u)`, (0, 0)
+        by default: update u samples shard u % K)."""
+        if type(self.method).batch_plan is StateMethod.batch_plan:
+            return replay.nstep_dataset(start=start, device=self.device, prefetch=prefetch, **self._sample_args())
+        a = self._sample_args()
+        shards = a.pop("shards")
+        first = sum(1 + sum(self._plan(u)) for u in range(start))     # sampler batches before update `start`
+        memo = {"u": start, "pos": first}
+
+        def sample(i: int) -> Dict[str, np.ndarray]:
+            u = start + i
+            if u < memo["u"]:
+                memo.update(u=start, pos=first)
+            while memo["u"] < u:
+                memo["pos"] += 1 + sum(self._plan(memo["u"]))
+                memo["u"] += 1
+            before, after = self._plan(u)
+            subs = [replay.sample_nstep(shards=shards, shard=(memo["pos"] + j) % shards, **a)
+                    for j in range(before + 1 + after)]
+            out = dict(subs[before])
+            for tag, part in (("before", subs[:before]), ("after", subs[before + 1:])):
+                if part:
+                    out.update({f"{tag}/{k}": np.stack([b[k] for b in part]) for k in part[0]})
+            return out
+
+        return replay.stream(sample, lambda: replay.nstep_ready(a["nstep"], a["history"], shards),
+                             device=self.device, prefetch=prefetch)
 
     # ---- acting --------------------------------------------------------------------------------------
     def initial_state(self, batch_size: int):
@@ -92,7 +134,11 @@ class DDPGAgent:
         x = obs[self.obs_key].to(self.device).float()
         if state is None:
             state = self.initial_state(x.shape[0])
-        meta, out, mstate = self.method.policy_inputs(obs, state["method"], mode)
+            if mode == "eval" and self._eval_key != (self.updates, self._loads):
+                self._eval_key = (self.updates, self._loads)
+                self.method.new_eval_call(self.device)
+        mobs = {**obs, "is_first": obs["is_first"].to(self.device)}
+        meta, out, mstate = self.method.policy_inputs(mobs, state["method"], mode)
         mu = self.actor(self._inputs(x, meta))
         if mode == "random":
             action = torch.rand_like(mu) * 2 - 1
@@ -116,15 +162,16 @@ class DDPGAgent:
         checks: List[Tensor] = []
         reward = None
         if m.trains_now:
-            losses, mmetrics, reward = m.losses(batch)
-            metrics.update(mmetrics)
-            for g, loss in losses.items():
-                opt = self.optims[f"method/{g}"]
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                metrics[f"{g}_loss"] = loss.detach()
-                checks.append(loss.detach())
+            for part in m.loss_batches(batch):
+                losses, mmetrics, reward = m.losses(part)
+                metrics.update(mmetrics)
+                for g, loss in losses.items():
+                    opt = self.optims[f"method/{g}"]
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    metrics[f"{g}_loss"] = loss.detach()
+                    checks.append(loss.detach())
         if pretrain:
             if reward is None:
                 reward, rmetrics = m.intrinsic_reward(batch)
@@ -162,6 +209,7 @@ class DDPGAgent:
             raise NonFiniteLossError(f"non-finite loss at update {self.updates} (critic {float(critic_loss):.3g}, "
                                      f"actor {float(actor_loss):.3g}); the run's last checkpoint holds the "
                                      f"state before it")
+        m.after_update()
         self.updates += 1
         metrics.update(critic_loss=critic_loss.detach(), actor_loss=actor_loss.detach(),
                        critic_q1=q1.detach().mean(), critic_target_q=target.mean(), batch_reward=reward.mean())
@@ -179,6 +227,7 @@ class DDPGAgent:
         for k, o in self.optims.items():
             o.load_state_dict(sd["optims"][k])
         self.updates = int(sd["updates"])
+        self._loads += 1
 
     def load_pretrained(self, snapshot_state: Dict[str, Any]) -> List[str]:
         """Copy `method.transfer_modules()` (the actor and the critic trunk by default) from a pre-training
@@ -195,6 +244,7 @@ class DDPGAgent:
                 raise KeyError(f"snapshot has no module {name!r} (method {self.method.name!r})")
             self.nets.get_submodule(name).load_state_dict(part, strict=True)
             copied.append(name)
+        self._loads += 1
         return copied
 
     @torch.no_grad()

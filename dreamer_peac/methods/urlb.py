@@ -116,17 +116,29 @@ def masked_mean(x: Tensor, valid: Tensor) -> Tensor:
 class RunningMoments(nn.Module):
     """Running scalar mean M and variance S (CEURL `RMS`, formula in the module doc). Buffers are saved
     with the agent. `update(x)` -> (M', S') from the committed state plus the flattened batch x;
-    `commit()` stores the last pending values."""
+    `commit()` stores the last pending values. fp32=True keeps M and S as float32 (1,) tensors and the count
+    in float64, the arithmetic of the official state-based RMS (CEURL DMC_state utils.py:257-276, cic.py:54-71:
+    float32 tensors and a Python float count); the default computes in float64."""
 
-    def __init__(self):
+    def __init__(self, fp32: bool = False):
         super().__init__()
-        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("var", torch.ones((), dtype=torch.float64))
+        self.fp32 = fp32
+        shape, dtype = ((1,), torch.float32) if fp32 else ((), torch.float64)
+        self.register_buffer("mean", torch.zeros(shape, dtype=dtype))
+        self.register_buffer("var", torch.ones(shape, dtype=dtype))
         self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64))
         self._pending = None
 
     @torch.no_grad()
     def update(self, x: Tensor):
+        if self.fp32:   # the official's operations in its order: float32 moments, the float64 count as a scalar
+            x = x.detach().reshape(-1, 1).float()
+            b, n = float(x.shape[0]), self.count
+            delta = x.mean(0) - self.mean
+            mean = self.mean + delta * b / (n + b)
+            var = (self.var * n + x.var(0) * b + delta.square() * n * b / (n + b)) / (n + b)
+            self._pending = (mean, var, n + b)
+            return mean, var
         x = x.detach().reshape(-1).double()
         b = float(x.numel())
         n = self.count
@@ -154,7 +166,8 @@ def commit_moments(module: nn.Module) -> None:
 
 # ---- particle-based entropy ------------------------------------------------------------------------
 @torch.no_grad()
-def knn_distances(source: Tensor, k: int, target: Optional[Tensor] = None, chunk: int = 2048) -> Tensor:
+def knn_distances(source: Tensor, k: int, target: Optional[Tensor] = None, chunk: int = 2048,
+                  form: str = "cdist") -> Tensor:
     """(P, D) source, (Q, D) target (default: source) -> (P, k) the k smallest L2 distances, ascending.
 
     Each distance is sqrt(sum_d (s_d - t_d)^2) of the coordinate differences, the form of the official
@@ -166,34 +179,50 @@ def knn_distances(source: Tensor, k: int, target: Optional[Tensor] = None, chunk
     default above 25 rows and which the official image agents reach by passing cdist=True
     (apt_dreamer.py:28, aps.py:175, cic.py:286, choreo.py:416): it loses the small distances to
     cancellation (a self-distance of ~2e-3 at D=8, ~2e-2 at D=200 in fp32) and its rounding depends
-    on the BLAS kernel the CPU or GPU runs."""
+    on the BLAS kernel the CPU or GPU runs. form="norm": torch.norm of the (chunk, Q, D) differences, the
+    operation the official state-based PBE and CIC run (CEURL DMC_state utils.py:303-306, cic.py:85), the same
+    numbers up to rounding (memory chunk x Q x D)."""
+    if form not in ("cdist", "norm"):
+        raise ValueError(f"knn form={form!r} is not one of cdist|norm")
     target = source if target is None else target
     source, target = source.float(), target.float()
     if k > target.shape[0]:
         raise ValueError(f"knn k={k} exceeds the number of points {target.shape[0]}; lower method.knn_k")
     if chunk < 1:
         raise ValueError(f"knn chunk={chunk} must be >= 1")
-    out = [torch.cdist(source[i:i + chunk], target, compute_mode="donot_use_mm_for_euclid_dist")
-           .topk(k, dim=1, largest=False, sorted=True).values
+    def dist(s: Tensor) -> Tensor:
+        if form == "norm":
+            return torch.norm(s[:, None, :] - target[None, :, :], dim=-1, p=2)
+        return torch.cdist(s, target, compute_mode="donot_use_mm_for_euclid_dist")
+    out = [dist(source[i:i + chunk]).topk(k, dim=1, largest=False, sorted=True).values
            for i in range(0, source.shape[0], chunk)]
     return torch.cat(out, 0)
 
 
 @torch.no_grad()
 def knn_entropy(rep: Tensor, k: int, avg: bool = True, clip: float = 0.0, log: bool = True,
-                moments: Optional[RunningMoments] = None, target: Optional[Tensor] = None) -> Tensor:
+                moments: Optional[RunningMoments] = None, target: Optional[Tensor] = None,
+                norm: str = "mean", form: str = "image") -> Tensor:
     """Particle-based entropy reward of each row of `rep` (P, D) -> (P,), detached (formula: module doc).
-    `moments` given: distances are divided by their running mean (official knn_rms=True)."""
-    dist = knn_distances(rep, k, target)                                  # (P, k)
+    `moments` given: distances are divided by their running mean (official knn_rms=True), or with
+    norm="var" by their running variance S (the official state-based CIC divides by the S its RMS returns
+    as "moving_std", CEURL DMC_state agent/cic.py:92-99). form="state": the state-based official's
+    operations, the same numbers up to rounding: torch.norm distances (knn_distances form="norm") and
+    log(r + 1) for log1p (utils.py:303-319, cic.py:85-103); "image": cdist and log1p."""
+    if norm not in ("mean", "var") or form not in ("image", "state"):
+        raise ValueError(f"knn norm={norm!r} / form={form!r}: not one of mean|var / image|state")
+    dist = knn_distances(rep, k, target, form="norm" if form == "state" else "cdist")   # (P, k)
     if not avg:
         dist = dist[:, -1:]
     if moments is not None:
-        mean, _ = moments.update(dist)
-        dist = dist / mean
+        mean, var = moments.update(dist)
+        dist = dist / (mean if norm == "mean" else var)
     if clip >= 0.0:
         dist = (dist - clip).clamp(min=0.0)
     r = dist.mean(1)
-    return torch.log1p(r) if log else r
+    if not log:
+        return r
+    return torch.log(r + 1.0) if form == "state" else torch.log1p(r)
 
 
 @torch.no_grad()
