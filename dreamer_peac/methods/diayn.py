@@ -298,3 +298,50 @@ class DIAYN(Method):
         from .meta import MetaSkillBehavior
         return MetaSkillBehavior(self.cfg, self.feat_dim, self.num_skills, self.context_dims(),
                                  default_factory, self.actor_entropy)
+
+
+# ---- the state-based DDPG adapter (backbone=ddpg) ----------------------------------------------------
+from ..ddpg.method import SkillState, one_hot_skills  # noqa: E402
+
+
+class DIAYNState(SkillState):
+    """DIAYN on the DDPG backbone, as CEURL DMC_state agent/diayn.py codes it (configs/ddpg/method/diayn.yaml):
+    K = 16 one-hot skills (method.num_skills), redrawn at every episode start and every 50 steps
+    (method.skill_every), in pre-training AND fine-tuning (the official update_meta has no fine-tuning
+    branch: a random skill every 50 steps, no skill selection; one random skill per evaluation call);
+    q(z | s') = `SkillNet` (D -> W -> W -> K, ReLU, orthogonal; W = ddpg.hidden) on o_{t+3}, the n-step
+    sampler's next_obs (diayn.py:15-29, 130-136); CE loss with its own Adam (ddpg.lr), then, after that
+    step, the reward diayn_scale * `diayn_reward` = log q(z | s') + log K (diayn.py:89-98). The actor and
+    critic see cat(s, z). The hand-over is the default (actor, critic trunk; q stays fresh)."""
+
+    name = "diayn"
+    paper_name = "DIAYN"
+    group = "skill"
+    summary = "skill discriminator reward log q(z|s) - log p(z)"
+    reference = "Eysenbach et al. 2018, Diversity is All You Need"
+    pretrains = True
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        self.meta_dim = cfg.method.num_skills
+        self.skill_every = cfg.method.skill_every
+        self.disc = SkillNet(obs_dim, cfg.ddpg.hidden, self.meta_dim)
+
+    def draw_meta(self, n, device):
+        return one_hot_skills(n, self.meta_dim, device)
+
+    def groups(self):
+        return {"diayn": (["disc"], self.cfg.ddpg.lr)}
+
+    def losses(self, batch):
+        logits, _ = self.disc(batch["next_obs"])                             # (B,K)
+        labels = batch[self.meta_key].argmax(-1)                             # (B,)
+        ce = F.cross_entropy(logits, labels)
+        acc = (logits.argmax(-1) == labels).float().mean()
+        return {"diayn": ce}, {"diayn_ce": ce.detach(), "diayn_acc": acc.detach()}, None
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        logits, _ = self.disc(batch["next_obs"])
+        r = self.cfg.method.diayn_scale * diayn_reward(logits, batch[self.meta_key].float())
+        return r, {"r_diayn": r.mean()}
