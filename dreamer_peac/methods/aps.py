@@ -66,6 +66,17 @@ class APSNet(nn.Module):
 
 
 @torch.no_grad()
+def aps_reward(raw: Tensor, skill: Tensor, entropy, dot=None):
+    """The APS reward of raw features phi_raw(s) (..., K) under tasks w (broadcastable to (..., K)), both
+    backbones (aps.py:165-178 image, DMC_state aps.py:167-178): -> (entropy(phi_raw(s)) (...), the k-NN
+    particle entropy of the backbone's points, w . phi_raw(s) / ||phi_raw(s)|| (...)); the reward is their
+    sum. `dot(w, x)` is the inner product over the last axis (default: the sum of the product; the state
+    adapter passes the official's einsum, `sf_dot`, the same numbers up to rounding)."""
+    dot = dot or (lambda a, b: (a * b).sum(-1))
+    return entropy(raw), dot(skill.float(), F.normalize(raw, dim=-1))
+
+
+@torch.no_grad()
 def lstsq_skill(phi: Tensor, reward: Tensor) -> Tensor:
     """w* = argmin ||phi w - r||, normalised. phi (M, K), reward (M,) -> (K,)."""
     # driver gelsd (SVD, minimum-norm like the default gelsy): torch 2.13's CPU gelsy returned answers that
@@ -107,8 +118,8 @@ class APS(SFSkillBaseline, DIAYN):
     def intrinsic_reward(self, traj, wm):
         feat = traj["feat"].detach()                                         # (H+1,N,F)
         raw = self.skill_net(feat, norm=False)                               # (H+1,N,K)
-        ent = particle_reward(raw, self.cfg.method, self.knn_moments)       # (H+1,N)
-        sf = (traj["extras"]["skill"][None].float() * F.normalize(raw, dim=-1)).sum(-1)
+        ent, sf = aps_reward(raw, traj["extras"]["skill"][None],
+                             lambda r: particle_reward(r, self.cfg.method, self.knn_moments))  # (H+1,N) each
         reward = ent + sf
         return self.reward_norm(reward), {"r_aps_entropy": ent.mean(), "r_aps_sf": sf.mean()}
 
@@ -138,3 +149,132 @@ class APS(SFSkillBaseline, DIAYN):
     def behavior_ready(self) -> bool:
         """The fine-tuning behaviour trains once the skill is regressed."""
         return not self.regress or getattr(self, "_solved_seen", False)
+
+
+# ---- the state-based DDPG adapter (backbone=ddpg) ----------------------------------------------------
+import math  # noqa: E402
+
+from ..ddpg.method import SkillState  # noqa: E402
+from ..ddpg.nets import Critic  # noqa: E402
+from .urlb import RunningMoments, commit_moments, knn_entropy, unit_skills  # noqa: E402
+
+
+def sf_dot(w: Tensor, x: Tensor) -> Tensor:
+    """(B,K), (B,K) -> (B,) w . x as the official state APS writes it (einsum "bi,bi->b", aps.py:64-65, 176, 182)."""
+    return torch.einsum("bi,bi->b", w, x)
+
+
+class SFCriticState(Critic):
+    """The state APS critic (CEURL DMC_state agent/aps.py:17-67 `CriticSF`): the DDPG critic's trunk on
+    cat(s, w, a) and two heads of K successor features psi_1, psi_2; Q_i = w . psi_i, with w the last K
+    entries of the input. (B, D+K), (B, A) -> (Q1, Q2), (B, 1) each."""
+
+    def __init__(self, inp: int, act_dim: int, hidden: int, sf_dim: int):
+        super().__init__(inp, act_dim, hidden, out=sf_dim)
+        self.sf_dim = sf_dim
+
+    def forward(self, obs, action):
+        psi1, psi2 = super().forward(obs, action)
+        task = obs[:, -self.sf_dim:]
+        return sf_dot(task, psi1)[:, None], sf_dot(task, psi2)[:, None]
+
+
+class APSState(SkillState):
+    """APS on the DDPG backbone, as CEURL DMC_state agent/aps.py codes it (configs/ddpg/method/aps.yaml).
+
+    Pre-training: tasks w ~ N(0, I_K)/||.|| (K = 10), redrawn at episode starts and every 5 steps
+    (aps.py:134-147); phi = `APSNet` (D -> W -> W -> K, W = ddpg.hidden) on o_{t+3}; loss
+    -mean w . phi(s') with its own Adam (ddpg.lr); after that step the reward `aps_reward` on
+    phi_raw(s'): the k-NN entropy over the batch's own points (k 12, averaged, distances divided by their
+    running mean, clip 1e-4, log(1 + .); the self-distance 0 among the k, utils.py:279-319) plus
+    w . phi(s') (aps.py:149-213). The critic is `SFCriticState` (Q = w . psi), also when fine-tuning.
+
+    Fine-tuning (aps.py:244-267, finetune.py:300-309): random tasks as in pre-training until the least-
+    squares task exists; from the first step past method.aps_init_steps (4096) that is a multiple of 5,
+    w* = argmin ||phi(s) w - r||, w* / ||w*||, over ceil(4096 / B) fresh batches of (o_t, n-step reward),
+    re-solved at every such step; each redraw (every 5 steps) and each evaluation call then takes w*. Here
+    the regression whose step falls between update u and u + 1 of the official schedule (update u at step
+    seed + u * train_every) runs in update u's `prepare_update` on the `after/` batches that update draws
+    (the official draws them from its loader between the two updates), before the policy reaches that step.
+    phi is NOT trained when fine-tuning, and the official hand-over does not copy it (only the actor and the
+    trunk of the SF critic; its heads are fresh): the regression runs on a random phi (a bug; the fix
+    method.aps_copy_phi=true copies phi too)."""
+
+    name = "aps"
+    paper_name = "APS"
+    group = "skill"
+    summary = "successor features: k-NN entropy of phi(s) + w . phi(s), tasks on the unit sphere"
+    reference = "Liu & Abbeel 2021, APS: Active Pretraining with Successor Features"
+    pretrains = True
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        mc = cfg.method
+        self.meta_dim = mc.num_skills
+        self.skill_every = mc.skill_every
+        self.phi = APSNet(obs_dim, self.meta_dim, cfg.ddpg.hidden)
+        self.moments = RunningMoments(fp32=True) if mc.knn_rms else None
+        self.register_buffer("solved_task", torch.zeros(self.meta_dim))
+        self.register_buffer("solved", torch.zeros((), dtype=torch.bool))
+
+    def make_critic(self):
+        return SFCriticState(self.obs_dim + self.meta_dim, self.act_dim, self.cfg.ddpg.hidden, self.meta_dim)
+
+    def draw_meta(self, n, device):
+        w = unit_skills(n, self.meta_dim, device)
+        if self.phase == "pretrain":
+            return w
+        return torch.where(self.solved.to(device), self.solved_task.to(device).expand_as(w), w)
+
+    def groups(self):
+        return {"aps": (["phi"], self.cfg.ddpg.lr)}
+
+    def losses(self, batch):
+        score = sf_dot(batch[self.meta_key].float(), self.phi(batch["next_obs"]))          # (B,)
+        loss = -score.mean()
+        return {"aps": loss}, {"aps_score": -loss.detach()}, None
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        mc = self.cfg.method
+        raw = self.phi(batch["next_obs"], norm=False)                                   # (B,K)
+        ent, sf = aps_reward(raw, batch[self.meta_key], lambda r: knn_entropy(
+            r, mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log, self.moments, form="state"), dot=sf_dot)
+        return ent + sf, {"r_aps_entropy": ent.mean(), "r_aps_sf": sf.mean()}
+
+    def after_update(self):
+        commit_moments(self)
+
+    # ---- fine-tuning: the least-squares task ---------------------------------------------------------
+    def _steps(self, frames: int) -> int:
+        return frames // self.cfg.env.action_repeat
+
+    def regression_due(self, update: int) -> bool:
+        """Whether an official regression step r (r > aps_init_steps, r % skill_every == 0) lies between
+        update `update` and the next one of the official schedule."""
+        if self.phase == "pretrain" or self.skill_every <= 0:
+            return False
+        t = self.cfg.train
+        every = max(1, self._steps(t.train_every))
+        s = self._steps(t.seed_frames) + update * every
+        init = self._steps(self.cfg.method.aps_init_steps)
+        return any(r > init and r % self.skill_every == 0 for r in range(s + 1, s + every + 1))
+
+    def batch_plan(self, update):
+        if not self.regression_due(update):
+            return 0, 0
+        rows, batch = self.cfg.method.aps_lstsq_rows, self.cfg.train.batch_size
+        return 0, max(1, math.ceil(rows / batch))
+
+    @torch.no_grad()
+    def prepare_update(self, batch, agent):
+        if "after/obs" not in batch:
+            return
+        obs = batch["after/obs"].flatten(0, 1).float()                                  # (nB, D)
+        reward = batch["after/reward"].flatten().float()                                # (nB,)
+        self.solved_task.copy_(lstsq_skill(self.phi(obs), reward))
+        self.solved.fill_(True)
+
+    def transfer_modules(self):
+        names = super().transfer_modules()
+        return names + (["method.phi"] if self.cfg.method.aps_copy_phi else [])
