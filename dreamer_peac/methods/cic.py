@@ -74,11 +74,14 @@ class CICNet(nn.Module):
 
 def cic_loss_official(query: Tensor, key: Tensor, temp: float, eps: float = 1e-6) -> Tensor:
     """The official contrastive loss as released (cic.py:203-216), (M, K), (M, K) -> (M,): the negatives are
-    the full sum of exp(q_i.k_j / tau) minus the constant e^{1/tau}, floored at eps, plus eps."""
+    the full sum of exp(q_i.k_j / tau) minus the constant e^{1/tau}, floored at eps, plus eps. Written in the
+    official's operations (the image and the state agents share them, DMC_state cic.py:154-168), so both
+    backbones match it to the last bit."""
     q, k = F.normalize(query, dim=-1), F.normalize(key, dim=-1)
     logits = q @ k.T / temp
-    neg = (logits.exp().sum(-1) - math.exp(1.0 / temp)).clamp(min=eps)
-    return torch.log(neg + eps) - (q * k).sum(-1) / temp
+    neg = (logits.exp().sum(-1) - math.e ** (1.0 / temp)).clamp(min=eps)
+    pos = ((q * k).sum(-1) / temp).exp()
+    return -torch.log(pos / (neg + eps))
 
 
 def shifted_source(rep: Tensor) -> Tensor:
@@ -143,3 +146,62 @@ class CIC(SFSkillBaseline, DIAYN):
         else:
             r = particle_reward(rep, self.cfg.method, self.knn_moments)     # (H+1,N)
         return self.reward_norm(r), {"r_cic_entropy": r.mean()}
+
+
+# ---- the state-based DDPG adapter (backbone=ddpg) ----------------------------------------------------
+from ..ddpg.method import SkillState  # noqa: E402
+from .urlb import RunningMoments, commit_moments  # noqa: E402
+
+
+class CICState(SkillState):
+    """CIC on the DDPG backbone, as CEURL DMC_state agent/cic.py codes it (the official rll-research/cic
+    agent/cic.py; configs/ddpg/method/cic.yaml).
+
+    Pre-training: skills w ~ U(0, 1)^K (K = 64), redrawn at episode starts and every 50 steps
+    (cic.py:138-152); `CICNet` with width W = ddpg.hidden (state_net g on s = o_t and s' = o_{t+3},
+    pred_net, skill_net; the official's unused next_state_net is not built); `cic_loss_official` at
+    tau 0.5 with its own Adam (ddpg.lr) (cic.py:154-183); after that step the reward is the k-NN entropy
+    of g(s') over the batch's own g(s') (k 16, averaged, clip 5e-4, log(1 + .)), the distances divided by
+    the running VARIANCE of the distances, which the official RMS returns as "moving_std" (cic.py:54-104,
+    196-202, 224; method.cic_knn_norm=mean for the running mean of APT / APS). The contrastive reward is
+    not used. Fine-tuning: the fixed skill 0.5 * 1 (cic.py:138-147) for acting and evaluation, the
+    extrinsic reward, no CIC update; the hand-over is the default (actor, critic trunk)."""
+
+    name = "cic"
+    paper_name = "CIC"
+    group = "skill"
+    summary = "contrastive skill/transition loss; k-NN entropy reward of the learned state embedding"
+    reference = "Laskin et al. 2022, CIC: Contrastive Intrinsic Control for Unsupervised Skill Discovery"
+    pretrains = True
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        self.meta_dim = cfg.method.num_skills
+        self.skill_every = cfg.method.skill_every
+        self.net = CICNet(obs_dim, self.meta_dim, cfg.ddpg.hidden, project_skill=True)
+        self.moments = RunningMoments(fp32=True) if cfg.method.knn_rms else None
+
+    def draw_meta(self, n, device):
+        if self.phase == "pretrain":
+            return torch.rand(n, self.meta_dim, device=device)
+        return torch.full((n, self.meta_dim), 0.5, device=device)
+
+    def groups(self):
+        return {"cic": (["net"], self.cfg.ddpg.lr)}
+
+    def losses(self, batch):
+        q = self.net.query(batch[self.meta_key].float())                     # (B,K)
+        k = self.net.key(batch["obs"], batch["next_obs"])                    # (B,K)
+        loss = cic_loss_official(q, k, self.cfg.method.cic_temp).mean()
+        return {"cic": loss}, {"cic_loss": loss.detach()}, None
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        mc = self.cfg.method
+        rep = self.net.state_net(batch["next_obs"]).float()                  # (B,K)
+        r = knn_entropy(rep, mc.knn_k, mc.knn_avg, mc.knn_clip, mc.knn_log, self.moments, norm=mc.cic_knn_norm,
+                        form="state")
+        return r, {"r_cic_entropy": r.mean()}
+
+    def after_update(self):
+        commit_moments(self)
