@@ -8,6 +8,7 @@ from . import dreamer, lbs, peac, peac_lbs
 from . import diayn, peac_diayn
 from . import apt, icm, plan2explore, rnd   # baselines (issue 11)
 from . import aps, choreo, cic, lsd
+from . import becl, smm   # state-based DDPG only (their StateMethods register themselves)
 from . import disagreement, proto   # exploration baselines on backbone=ddpg only (ICM, RND, LBS adapters: in their files)
 from .base import Method
 
