@@ -62,3 +62,82 @@ class PEACDIAYN(DIAYN):
 class DIAYNContext(PEACDIAYN):
     name = "diayn_context"
     use_r_ce = False
+
+
+# ---- DIAYN-Context on the state-based DDPG backbone (backbone=ddpg) ---------------------------------
+from torch import nn  # noqa: E402
+
+from ..ddpg.method import SkillState, one_hot_skills  # noqa: E402
+from ..nets.heads import orthogonal_init  # noqa: E402
+from .diayn import diayn_reward  # noqa: E402
+from .peac import ContextGRU  # noqa: E402
+
+
+class DIAYNContextNet(nn.Module):
+    """The state ablation's task model (CEURL DMC_state agent/diayn_context.py:15-38 at commit 73a970f):
+    context logits c = `ContextGRU`(h_t) over the 10 previous (state, action) pairs from a zero state (the
+    GRU keeps torch's init; its Linear is orthogonal), and skill logits from cat(c, o_t):
+    Linear(N + D -> W) -> ReLU -> Linear(W -> K), orthogonal. The raw logits c (not detached) feed the
+    skill head, so the skill loss also trains the GRU."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, num_embodiments: int, num_skills: int):
+        super().__init__()
+        self.context = ContextGRU(obs_dim, act_dim, hidden, num_embodiments)
+        self.skill_head = orthogonal_init(nn.Sequential(nn.Linear(num_embodiments + obs_dim, hidden), nn.ReLU(),
+                                                        nn.Linear(hidden, num_skills)))
+
+    def forward(self, obs: Tensor, his_obs: Tensor, his_action: Tensor):
+        """-> (context logits (B,N), skill logits (B,K))."""
+        c = self.context(his_obs, his_action)
+        return c, self.skill_head(torch.cat([c, obs], -1))
+
+
+class DIAYNContextState(SkillState):
+    """DIAYN-Context (the paper's state ablation, appendix table `table_app_abla_context_state`) as CEURL
+    DMC_state agent/diayn_context.py codes it at commit 73a970f (deleted after it; configs/ddpg/method/
+    diayn_context.yaml). Skills as DIAYN on this backbone (16 one-hot, redrawn at episode starts and every
+    50 steps, also when fine-tuning; one per evaluation call). `DIAYNContextNet` on (o_t, h_t), h_t the 10
+    previous pairs (ddpg.history, also when fine-tuning: obs indices >= 10); one Adam (ddpg.lr) on
+    CE(c, e_true) + CE(skill logits, z) (diayn_context.py:87-120); after that step the reward
+    `diayn_reward` of the skill logits on o_t, coefficient 1 (its constructor has no scale,
+    diayn_context.py:122-131). The actor and critic see cat(s, z) (no context input). Fine-tuning: the
+    extrinsic reward, no task-model step, the default hand-over (actor, critic trunk)."""
+
+    name = "diayn_context"
+    paper_name = "DIAYN-Context"
+    group = "ablation"
+    summary = "DIAYN whose skill discriminator sees the embodiment context of a history GRU, no R_CE"
+    reference = "Ying et al. 2024, PEAC: Unsupervised Pre-training for Cross-Embodiment RL (NeurIPS), appendix"
+    pretrains = True
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        super().__init__(cfg, obs_dim, act_dim, num_embodiments)
+        self.meta_dim = cfg.method.num_skills
+        self.skill_every = cfg.method.skill_every
+        width = cfg.ddpg.context_hidden or cfg.ddpg.hidden
+        self.task_model = DIAYNContextNet(obs_dim, act_dim, width, num_embodiments, self.meta_dim)
+
+    @property
+    def history(self) -> int:
+        return self.cfg.ddpg.history
+
+    def draw_meta(self, n, device):
+        return one_hot_skills(n, self.meta_dim, device)
+
+    def groups(self):
+        return {"task": (["task_model"], self.cfg.ddpg.lr)}
+
+    def losses(self, batch):
+        c, logits = self.task_model(batch["obs"], batch["his_obs"], batch["his_action"])
+        e, z = batch["embodiment_id"].long(), batch[self.meta_key].argmax(-1)
+        context_ce, skill_ce = F.cross_entropy(c.float(), e), F.cross_entropy(logits.float(), z)
+        metrics = dict(context_ce=context_ce.detach(), skill_ce=skill_ce.detach(),
+                       context_acc=(c.argmax(-1) == e).float().mean().detach(),
+                       skill_acc=(logits.argmax(-1) == z).float().mean().detach())
+        return {"task": context_ce + skill_ce}, metrics, None
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        _, logits = self.task_model(batch["obs"], batch["his_obs"], batch["his_action"])
+        r = diayn_reward(logits, batch[self.meta_key].float())
+        return r, {"r_diayn": r.mean()}
