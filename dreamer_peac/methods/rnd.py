@@ -167,6 +167,7 @@ class RNDState(ExplorationState):
     @torch.no_grad()
     def intrinsic_reward(self, batch):
         err = rnd_error(self.predictor, self.target, normalise_states(batch["obs"]))
-        r = rnd_reward(err, self.err_moments, self.cfg.method.rnd_scale)
-        self.err_moments.commit()   # a non-finite update stops the run; its checkpoint predates this
-        return r, {"rnd_error_std": self.err_moments.var.sqrt().float()}
+        return rnd_reward(err, self.err_moments, self.cfg.method.rnd_scale), {}
+
+    def after_update(self) -> None:
+        self.err_moments.commit()   # the update's losses were finite
