@@ -195,7 +195,8 @@ class APSState(SkillState):
     re-solved at every such step; each redraw (every 5 steps) and each evaluation call then takes w*. Here
     the regression whose step falls between update u and u + 1 of the official schedule (update u at step
     seed + u * train_every) runs in update u's `prepare_update` on the `after/` batches that update draws
-    (the official draws them from its loader between the two updates), before the policy reaches that step.
+    (the official draws them from its loader between the two updates), before the policy reaches that step;
+    with method.aps_init_steps below the seed frames, regression steps before the first update are not run.
     phi is NOT trained when fine-tuning, and the official hand-over does not copy it (only the actor and the
     trunk of the SF critic; its heads are fresh): the regression runs on a random phi (a bug; the fix
     method.aps_copy_phi=true copies phi too)."""
