@@ -10,25 +10,37 @@ copied into ours, each quantity is compared as rel_err = max|ours - official| / 
               two consecutive calls (the running mean carries over)
     RMS       utils.RMS vs urlb.RunningMoments over three batches (mean, variance)
     ICM       icm.ICM forward error and log(1 + err) reward vs icm.icm_error
-    RND       the pixel normalisation (BatchNorm2d(affine=False) in training mode, clamp 5) vs rnd.normalise_pixels
+    RND       the pixel normalisation (BatchNorm2d(affine=False) in training mode, clamp 5) vs rnd.normalise_pixels;
+              rnd.RND with our weights: the loss and the replay reward (the official reward pass normalises the
+              image twice) vs our RND method, and the frozen target after one optimiser call of the
+              official Optimizer (its weight decay, at wd 0.01 so the change is visible) vs our after_update
     P2E       plan2explore.Disagreement: training error and disagreement vs plan2explore.Ensemble
-    APS       aps.APS phi (normalised and raw) and the APS loss vs aps.APSNet
-    CIC       cic.CIC query / key vs cic.CICNet; the contrastive loss DEVIATES (exact negatives vs the
-              official e^{1/tau} subtraction; see methods/cic.py)
+    APS       aps.APS phi (normalised and raw) and the APS loss vs aps.APSNet; the replay loss of our APS
+              method vs aps.APSDreamerAgent.compute_aps_loss on the official replay layout (every step)
+    CIC       cic.CIC query / key vs cic.CICNet; the contrastive loss (official e^{1/tau} form); the replay
+              loss of our CIC method vs cic.CICAgent.update_cic (s = feat_{t-1}, zeros at t = 0); the imagined
+              reward vs cic.CICAgent.compute_apt_reward (k-NN source shifted along the batch axis)
     LSD       lsd.LSD phi after the power iterations have converged (eval mode) vs lsd.LSDNet; the imagined
-              reward DEVIATES (the official shifts along the batch axis); its twin applies the official
-              formula batch-major (shift along time) and compares with ours one index later
-              (our r_t rewards the step that arrives at t)
+              reward (along the batch axis, as released) and the replay loss (labels of the official replay,
+              mean over B*T) vs lsd.LSDDreamerAgent
     VQ-EMA    choreo.NearestEmbedEMA: nearest codes and three EMA steps vs choreo.VQCodebookEMA
 
-Rows marked DEVIATES do not count towards the last line `parity_max_rel_err=X` (goal <= 1e-4).
+The defaults are the official forms (protocol.variant=official). Rows marked CORRECTED show what
+protocol.variant=corrected computes instead, against the official where a comparison means something
+(the LSD reward along time against the official formula applied along time, one index later, as our r_t
+rewards the step that arrives at t) or as the size of the difference (not counted). Rows marked DEVIATES
+(none at present) would be differences no option removes. Neither counts towards the last line
+`parity_max_rel_err=X` (goal <= 1e-4).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import io
 import sys
 import types
+import warnings
 from pathlib import Path
 from typing import List, Tuple
 
@@ -40,11 +52,37 @@ for p in (REPO, REPO / "benchmarks"):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from dreamer_peac.methods import aps, choreo, cic, icm, lsd, plan2explore, rnd, urlb  # noqa: E402
+from dreamer_peac.config import load_config  # noqa: E402
+from dreamer_peac.methods import aps, choreo, cic, icm, lsd, make_method, plan2explore, rnd, urlb  # noqa: E402
 from parity_official import load_official  # noqa: E402
 
 TOL = 1e-4
-Row = Tuple[str, float, str]          # (quantity, rel_err, deviation reason or "")
+Row = Tuple[str, float, str]          # (quantity, rel_err, "" | "CORRECTED: why" | "DEVIATES: why")
+CORR = "CORRECTED: "
+
+
+def our_method(name: str, feat_dim: int, units: int, *extra):
+    """Our method `name` (pre-training, fp32) at small sizes with `units`-wide baseline networks."""
+    cfg = load_config(["preset=small", f"method={name}", "phase=pretrain", "train.precision=fp32",
+                       f"method.baseline_units={units}", *extra])
+    return make_method(cfg, feat_dim, 3, 2)
+
+
+def official_labels(skill: torch.Tensor) -> torch.Tensor:
+    """Our replay skills (skill[t] active at obs t) in the official layout (the skill that led to obs t;
+    at t = 0, the one stored there): what parity_official.official_batch does."""
+    return torch.cat([skill[:, :1], skill[:, :-1]], 1)
+
+
+def window_batch(B: int, T: int, K: int, unit: bool, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    if unit:
+        skill = F.normalize(torch.randn(B, T, K, generator=g), dim=-1)
+    else:
+        skill = F.one_hot(torch.randint(0, K, (B, T), generator=g), K).float()
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    return dict(skill=skill, is_first=is_first)
 
 
 def rel_err(a, b) -> float:
@@ -112,7 +150,54 @@ def rnd_rows(off) -> List[Row]:
     img = torch.randint(0, 256, (16, 3, 64, 64), dtype=torch.uint8, generator=torch.Generator().manual_seed(3))
     bn = torch.nn.BatchNorm2d(3, affine=False).train()       # the official RND input normalisation
     theirs = torch.clamp(bn(img.float() / 255.0 - 0.5), -5.0, 5.0)
-    return [("RND/pixel normalisation", rel_err(rnd.normalise_pixels(img), theirs), "")]
+    rows = [("RND/pixel normalisation", rel_err(rnd.normalise_pixels(img), theirs), "")]
+    # the module and the agent's reward pass, our RND method with the official weights
+    depth, units, rep, wd = 4, 48, 16, 0.01
+    torch.manual_seed(9)
+    ours = {v: our_method("rnd", 16, units, "model.obs=pixels", f"model.encoder.cnn_depth={depth}",
+                          f"method.rnd_rep_dim={rep}", f"model.weight_decay={wd}", f"protocol.variant={v}")
+            for v in ("official", "corrected")}
+    m = ours["official"]
+    with contextlib.redirect_stdout(io.StringIO()):       # the official Encoder prints its inputs
+        enc = off.common.Encoder({"observation": (3, 64, 64)}, cnn_keys="observation", mlp_keys="$^", cnn_depth=depth)
+    theirs_rnd = off.rnd.RND(m.predictor.encoder.out_dim, units, rep, enc, torch.nn.Identity(), (3, 64, 64), "pixels")
+    for src, dst in ((theirs_rnd.predictor, m.predictor), (theirs_rnd.target, m.target)):
+        convs = [x for x in src.modules() if isinstance(x, torch.nn.Conv2d)]
+        for a, b in zip(convs, [x for x in dst.encoder.modules() if isinstance(x, torch.nn.Conv2d)]):
+            b.weight.data.copy_(a.weight.data), b.bias.data.copy_(a.bias.data)
+        copy_linears(src, dst.head)
+    ours["corrected"].load_state_dict(m.state_dict())
+    B, T = 2, 8
+    images = torch.randint(0, 256, (B, T, 3, 64, 64), dtype=torch.uint8, generator=torch.Generator().manual_seed(4))
+    got = {}
+    for v, mm in ours.items():
+        seen = {}
+        mm.intr_head_loss = lambda post, target, valid, seen=seen: seen.setdefault("r", target) * 0
+        losses, _ = mm.pretrain_losses({"feat": torch.zeros(B, T, 16)}, {"image": images})
+        got[v] = (losses["rnd"], seen["r"].reshape(-1))
+    data = {"observation": images.reshape(B * T, 3, 64, 64).float() / 255.0 - 0.5}
+    agent = types.SimpleNamespace(rnd=theirs_rnd, intrinsic_reward_rms=off.utils.RMS("cpu"), rnd_scale=1.0)
+    loss_off = theirs_rnd(data).mean()                     # the update pass: writes the normalised image back
+    r_off = off.rnd.RNDDreamerAgent.compute_intr_reward(agent, data).reshape(-1)    # normalises it again
+    rows += [("RND/loss", rel_err(got["official"][0], loss_off), ""),
+             ("RND/replay reward (image normalised twice)", rel_err(got["official"][1], r_off), ""),
+             ("RND/replay reward[corrected: normalised once]", rel_err(got["corrected"][1], r_off),
+              CORR + "the reward on the once-normalised image (methods/rnd.py)")]
+    # the frozen target under the official Optimizer's weight decay (rnd.py:87, dreamer_utils.py:684-690)
+    before = [p.detach().clone() for p in m.target.parameters()]
+    with warnings.catch_warnings():                       # its torch.cuda.amp.GradScaler is deprecated
+        warnings.simplefilter("ignore")
+        opt = off.common.Optimizer("rnd", theirs_rnd.parameters(), lr=0.0, eps=1e-5, clip=100, wd=wd)
+    with contextlib.redirect_stdout(io.StringIO()), torch.enable_grad():
+        opt(theirs_rnd(data).mean(), theirs_rnd.parameters())
+    m.after_update(1)
+    rows.append(("RND/frozen target after one update (wd 0.01)",
+                 max(rel_err(a.detach(), b.detach()) for a, b in zip(m.target.parameters(), theirs_rnd.target.parameters())), ""))
+    ours["corrected"].after_update(1)
+    rows.append(("RND/frozen target after one update[corrected: no decay]",
+                 max(rel_err(a.detach(), b) for a, b in zip(ours["corrected"].target.parameters(), before)),
+                 CORR + "the target keeps its initial weights (0 = unchanged)"))
+    return rows
 
 
 def p2e_rows(off) -> List[Row]:
@@ -140,9 +225,21 @@ def aps_rows(off) -> List[Row]:
     skill = urlb.unit_skills(60, K, "cpu")
     loss_off = -torch.einsum("bi,bi->b", skill, theirs(feat)).mean()
     loss = -(skill * ours(feat)).sum(-1).mean()
-    return [("APS/phi", rel_err(ours(feat), theirs(feat)), ""),
+    rows = [("APS/phi", rel_err(ours(feat), theirs(feat)), ""),
             ("APS/phi raw", rel_err(ours(feat, norm=False), theirs(feat, norm=False)), ""),
             ("APS/loss", rel_err(loss, loss_off), "")]
+    # our method's replay loss against the official update's (all B*T steps, official replay labels)
+    m = our_method("aps", Fd, U, f"method.num_skills={K}")
+    m.skill_net = ours
+    B, T = 3, 7
+    b = window_batch(B, T, K, True, 15)
+    feat = torch.randn(B, T, Fd)
+    got = m.pretrain_losses({"feat": feat}, b)[0]["skill"]
+    agent = types.SimpleNamespace(aps=theirs)
+    want = off.aps.APSDreamerAgent.compute_aps_loss(agent, feat.reshape(B * T, Fd),
+                                                    official_labels(b["skill"]).reshape(B * T, K))
+    rows.append(("APS/replay loss (official replay layout)", rel_err(got, want), ""))
+    return rows
 
 
 def cic_rows(off) -> List[Row]:
@@ -156,12 +253,42 @@ def cic_rows(off) -> List[Row]:
     s, s2, w = torch.randn(80, Fd), torch.randn(80, Fd), urlb.unit_skills(80, K, "cpu")
     q_off, k_off = theirs(s, s2, w)
     q, k = ours.query(w), ours.key(s, s2)
-    agent = types.SimpleNamespace(temp=0.5, cic=theirs)
+    agent = types.SimpleNamespace(temp=0.5, cic=theirs, device="cpu")
     loss_off, _ = off.cic.CICAgent.compute_cpc_loss(agent, s, s2, w)
-    loss = cic.cic_loss(q, k, 0.5)
-    why = "exact negatives sum_{j!=i}; official subtracts e^{1/tau} from the full sum (methods/cic.py)"
-    return [("CIC/query", rel_err(q, q_off), ""), ("CIC/key", rel_err(k, k_off), ""),
-            ("CIC/contrastive loss", rel_err(loss.mean(), loss_off.mean()), why)]
+    why = CORR + "exact negatives sum_{j!=i}; the official subtracts e^{1/tau} from the full sum (methods/cic.py)"
+    rows = [("CIC/query", rel_err(q, q_off), ""), ("CIC/key", rel_err(k, k_off), ""),
+            ("CIC/contrastive loss", rel_err(cic.cic_loss_official(q, k, 0.5), loss_off), ""),
+            ("CIC/contrastive loss[corrected: exact negatives]", rel_err(cic.cic_loss(q, k, 0.5).mean(), loss_off.mean()), why)]
+    # our method's replay loss against the official update_cic (obs = feat_{t-1}, zeros at t = 0)
+    m = our_method("cic", Fd, U, f"method.num_skills={K}")
+    m.skill_net = ours
+    B, T = 3, 7
+    b = window_batch(B, T, K, True, 16)
+    feat = torch.randn(B, T, Fd)
+    got = m.pretrain_losses({"feat": feat}, b)[0]["skill"]
+    store = {}
+
+    def record(loss, params):              # stands in for the official optimiser: keeps the loss, steps nothing
+        store["loss"] = loss
+        return {}
+    agent.cic_optimizer = record
+    agent.compute_cpc_loss = lambda *a: off.cic.CICAgent.compute_cpc_loss(agent, *a)
+    off.cic.CICAgent.update_cic(agent, official_labels(b["skill"]), feat, 0)
+    rows.append(("CIC/replay loss (s = feat_{t-1}, zeros at t = 0)", rel_err(got, store["loss"]), ""))
+    # the imagined reward: the official k-NN source is shifted along the batch axis of the time-major seq
+    H1, N = 4, 30
+    mc = m.cfg.method
+    seq = {"feat": torch.randn(H1, N, Fd)}
+    agent.pbe = off.utils.PBE(off.utils.RMS("cpu"), mc.knn_clip, mc.knn_k, mc.knn_avg, mc.knn_rms, "cpu")
+    want = off.cic.CICAgent.compute_apt_reward(agent, seq).squeeze(-1)
+    r, _ = m.intrinsic_reward({"feat": seq["feat"], "extras": {"skill": torch.zeros(N, K)}}, None)
+    rows.append(("CIC/imagined reward (k-NN source along the batch axis)", rel_err(r, want), ""))
+    c = our_method("cic", Fd, U, f"method.num_skills={K}", "protocol.variant=corrected")
+    c.skill_net = ours
+    r_c, _ = c.intrinsic_reward({"feat": seq["feat"], "extras": {"skill": torch.zeros(N, K)}}, None)
+    rows.append(("CIC/imagined reward[corrected: source = target]", rel_err(r_c, want),
+                 CORR + "the k-NN source is the imagined states themselves, as in APT / APS"))
+    return rows
 
 
 def lsd_rows(off) -> List[Row]:
@@ -186,14 +313,24 @@ def lsd_rows(off) -> List[Row]:
     agent = types.SimpleNamespace(lsd=theirs, skill_dim=K, lsd_scale=1.0)
     seq = {"feat": feat, "skill": skill[None].expand(T, B, K)}
     r_off = off.lsd.LSDDreamerAgent.compute_intr_reward(agent, seq, 0).squeeze(-1)        # (T, B)
-    method = types.SimpleNamespace(skill_net=ours, cfg=types.SimpleNamespace(method=types.SimpleNamespace(lsd_scale=1.0)),
-                                   reward_norm=lambda r: r)
-    r, _ = lsd.LSD.intrinsic_reward(method, dict(feat=feat, extras={"skill": skill}), None)    # (T, B)
-    rows.append(("LSD/imagined reward", rel_err(r, r_off),
-                 "official shifts along the batch axis of the time-major seq (methods/lsd.py)"))
+    methods = {v: our_method("lsd", Fd, U, f"method.num_skills={K}", "method.reward_norm=false",
+                             f"protocol.variant={v}") for v in ("official", "corrected")}
+    for mm in methods.values():
+        mm.skill_net = ours
+    r, _ = methods["official"].intrinsic_reward(dict(feat=feat, extras={"skill": skill}), None)    # (T, B)
+    rows.append(("LSD/imagined reward (along the batch axis, as released)", rel_err(r, r_off), ""))
+    r_c, _ = methods["corrected"].intrinsic_reward(dict(feat=feat, extras={"skill": skill}), None)
     seq_bm = {"feat": feat.transpose(0, 1), "skill": skill[:, None].expand(B, T, K)}         # batch-major
     r_bm = off.lsd.LSDDreamerAgent.compute_intr_reward(agent, seq_bm, 0).squeeze(-1).T      # (T, B)
-    rows.append(("LSD/imagined reward[official along time, one step later]", rel_err(r[1:], r_bm[:-1]), ""))
+    rows.append(("LSD/imagined reward[corrected: along time, one step later]",
+                 rel_err(r_c[1:], r_bm[:-1]), CORR + "the difference along time (methods/lsd.py)"))
+    # the replay loss: official labels (the skill stored with obs t), mean over B*T
+    Bb, Tb = 3, 7
+    b = window_batch(Bb, Tb, K, False, 17)
+    feat_r = torch.randn(Bb, Tb, Fd)
+    got = methods["official"].pretrain_losses({"feat": feat_r}, b)[0]["skill"]
+    want = off.lsd.LSDDreamerAgent.compute_lsd_loss(agent, feat_r, official_labels(b["skill"]))
+    rows.append(("LSD/replay loss (official labels, mean over B*T)", rel_err(got, want), ""))
     return rows
 
 
@@ -224,7 +361,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     off = load_official(args.official)
     for short, mod in (("icm", "agent.icm"), ("plan2explore", "agent.plan2explore"), ("aps", "agent.aps"),
-                       ("cic", "agent.cic"), ("lsd", "agent.lsd"), ("choreo", "agent.choreo")):
+                       ("cic", "agent.cic"), ("lsd", "agent.lsd"), ("choreo", "agent.choreo"), ("rnd", "agent.rnd")):
         setattr(off, short, importlib.import_module(mod))
     rows = []
     for fn in (pbe_rows, rms_rows, icm_rows, rnd_rows, p2e_rows, aps_rows, cic_rows, lsd_rows, vq_rows):
@@ -234,7 +371,7 @@ def main(argv=None) -> int:
     worst = 0.0
     for q, err, why in rows:
         if why:
-            print(f"{q:<{width}}  {err:.3e}  DEVIATES: {why}")
+            print(f"{q:<{width}}  {err:.3e}  {why} (not counted)")
         else:
             worst = max(worst, err)
             print(f"{q:<{width}}  {err:.3e}  {'ok' if err <= TOL else 'FAIL'}")

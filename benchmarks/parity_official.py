@@ -50,6 +50,7 @@ from dreamer_peac.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
 from dreamer_peac.methods import diayn as our_diayn  # noqa: E402
 from dreamer_peac.methods import peac as our_peac  # noqa: E402
+from dreamer_peac import nets as our_nets  # noqa: E402
 from dreamer_peac.nets import rssm as our_rssm  # noqa: E402
 
 METHODS = ("dreamer", "lbs", "peac_lbs", "diayn", "peac_diayn")
@@ -509,7 +510,7 @@ def run_ours(agent: Agent, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
                returns=rec["returns"], actor_loss=losses["actor"].detach(),
                critic_loss=losses["critic"].detach(),
                actor_grad=dict(zip([f"behavior.actor.{n}" for n, _ in actor.named_parameters()], grads)),
-               traj=rec["traj"], metrics=metrics)
+               traj=rec["traj"], metrics=metrics, post=rec["post"])
     if "reward_nll" in m:
         out["reward_nll"] = m["reward_nll"]
     if "disc_ce" in metrics:
@@ -582,10 +583,7 @@ def compare_method(off, method: str, s: Sizes, seed: int = 0) -> List[Row]:
     torch.manual_seed(seed + 1)
     ours = build_ours(method, s)
     copy_official_into_ours(off_agent, ours, method, s)
-    # the one deliberate architectural difference that we adjust for: the official decoder ends in an ELU
-    dec = off_agent.wm.heads["decoder"]._conv_model
-    final_elu = dec[len(dec) - 1]
-    dec[len(dec) - 1] = torch.nn.Identity()
+    dec = off_agent.wm.heads["decoder"]._conv_model      # its last module: the final ELU (ours by default too)
 
     K = ours.cfg.method.num_skills
     if method in ("diayn", "peac_diayn") and off_agent.skill_dim != K:
@@ -616,14 +614,17 @@ def compare_method(off, method: str, s: Sizes, seed: int = 0) -> List[Row]:
 
     add("wm/kl_loss", r_ours["kl_loss"], r_off["kl_loss"])          # may sit at the free-nats floor
     add("wm/kl[per step, before free nats]", r_ours["kl"], r_off["kl"])
-    add("wm/image_nll", r_ours["image_nll"], r_off["image_nll"])
-    with torch.no_grad():   # the official decoder as released, on the same posterior features
-        dec[len(dec) - 1] = final_elu
+    add("wm/image_nll", r_ours["image_nll"], r_off["image_nll"])   # both decoders end in an ELU (the default)
+    with torch.no_grad():   # the option model.decoder.out_act=linear against the official without its final ELU
+        final_elu, ours_elu = dec[len(dec) - 1], ours.wm.decoder.net[-1]
+        dec[len(dec) - 1], ours.wm.decoder.net[-1] = torch.nn.Identity(), torch.nn.Identity()
         obs = r_off["obs"].float() / 255.0 - 0.5
-        nll_released = -off_agent.wm.heads["decoder"](r_off["post_feat"])["observation"].log_prob(obs).mean()
-    add("wm/image_nll[official decoder as released]", r_ours["image_nll"], nll_released,
-        "the official decoder applies an ELU after its last layer too (dreamer_utils.py Decoder), which "
-        "bounds the predicted pixel mean below by -1; ours has no activation there (DreamerV2's decoder)")
+        feat = r_off["post_feat"]
+        nll_off = -off_agent.wm.heads["decoder"](feat)["observation"].log_prob(obs).mean()
+        recon = ours.wm.decode(feat.flatten(0, 1)).float()
+        nll_ours = our_nets.unit_normal_nll(recon, obs.flatten(0, 1), 3).mean()
+        dec[len(dec) - 1], ours.wm.decoder.net[-1] = final_elu, ours_elu
+    add("wm/image_nll[out_act=linear, no final ELU]", nll_ours, nll_off)
     if "reward_nll" in r_ours:
         add("wm/reward_nll", r_ours["reward_nll"], r_off["reward_nll"])
     if "disc_ce" in r_ours:
@@ -654,14 +655,16 @@ def _aux_rows(method, ours, off_agent, batch, data, r_ours, r_off) -> List[Row]:
     if method in ("lbs", "peac_lbs"):
         rows.append(Row(method, "aux/lbs_loss", rel_err(r_ours["aux_loss"], r_off["aux_loss"])))
     if method in ("diayn", "peac_diayn"):
-        rows.append(Row(method, "aux/skill_loss[official as released]",
-                        rel_err(r_ours["aux_loss"], r_off["aux_loss"]),
-                        "the official discriminator CE averages over all B*T steps; ours drops step 0 "
-                        "of each window (under our replay convention the skill that led to obs 0 is "
-                        "stored at step -1, outside the window) and episode starts (whose official "
-                        "label is the skill drawn at reset, which did not produce obs 0)"))
-        # matched: the official loss function on the steps t >= 1 that ours uses (no episode start there)
+        # ours (protocol.variant=official): every B*T step with the official replay labels, as released
+        rows.append(Row(method, "aux/skill_loss", rel_err(r_ours["aux_loss"], r_off["aux_loss"])))
+        # protocol.variant=corrected: the steps t >= 1 only, against the official loss function on those
         with torch.no_grad():
+            ours.cfg.protocol.variant = "corrected"
+            try:
+                losses, _ = ours.method.aux_losses(r_ours["post"], batch)
+            finally:
+                ours.cfg.protocol.variant = "official"
+            corrected = sum(v.detach() for v in losses.values())
             feat = r_off["post_feat"].detach()
             B, T = feat.shape[:2]
             f1 = feat[:, 1:].reshape(B * (T - 1), -1)
@@ -675,7 +678,7 @@ def _aux_rows(method, ours, off_agent, batch, data, r_ours, r_off) -> List[Row]:
                 _, _, task_loss = off_agent.compute_diayn_loss(feat.reshape(B * T, -1),
                                                                data["skill"].reshape(B * T, -1), emb)
                 loss = skill_loss + task_loss
-        rows.append(Row(method, "aux/skill_loss[t>=1]", rel_err(r_ours["aux_loss"], loss)))
+        rows.append(Row(method, "aux/skill_loss[corrected vs official t>=1]", rel_err(corrected, loss)))
     return rows
 
 

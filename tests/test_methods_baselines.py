@@ -631,7 +631,8 @@ def test_cli_pretrain_finetune_eval(tmp_path, name):
                  "logger.progress=false", "logger.tensorboard=false", f"run_dir={ft}"]) == 0
     assert (ft / "eval.jsonl").read_text().strip()
     log = (ft / "run.log").read_text()
-    assert "copied" in log and ("method.skill_net" in log) == (name in SKILLS)
+    # the official APS hand-over leaves phi behind (dreamer.py:93-112); CIC and LSD copy theirs (unused)
+    assert "copied" in log and ("method.skill_net" in log) == (name in ("cic", "lsd"))
 
 
 # ---- parity with the official modules (needs a CEURL checkout: CEURL_DMC_IMAGE=/path/to/DMC_image) ---
