@@ -14,6 +14,7 @@ Metrics stay tensors; nothing here calls .item() or .cpu().
 """
 from __future__ import annotations
 
+import warnings
 from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
@@ -185,10 +186,18 @@ class Agent:
             metrics[f"grad_norm/{name}"] = norm.detach()
             if decay:  # official order: clip, then p <- (1 - wd) p, then the Adam step (dreamer_utils.py:669-680)
                 with torch.no_grad():
-                    torch._foreach_mul_(params, 1.0 - decay)
+                    torch._foreach_mul_(params, self._decay_factor(opt, decay))
             self.scaler.step(opt)
         self.scaler.update()
         return metrics
+
+    def _decay_factor(self, opt, decay: float):
+        """1 - decay; under the fp16 scaler, 1 where it will skip this optimiser's step (unscale_ found
+        inf/NaN gradients), so that a skipped step is skipped whole. A device tensor: no host sync."""
+        if not self.scaler.is_enabled():
+            return 1.0 - decay
+        found = sum(self.scaler._per_optimizer_states[id(opt)]["found_inf_per_device"].values())
+        return 1.0 - decay * (found == 0).to(torch.float32)
 
     # ---- features for analysis -------------------------------------------------------------------
     @torch.no_grad()
@@ -213,7 +222,12 @@ class Agent:
             raise KeyError(f"optimiser groups differ: checkpoint {sorted(sd['optims'])}, agent {sorted(self.optims)}")
         for k, o in self.optims.items():
             o.load_state_dict(sd["optims"][k])
-        self.scaler.load_state_dict(sd["scaler"])
+        if self.scaler.is_enabled() and not sd["scaler"]:
+            # written without a scaler (bf16 / fp32) and resumed in fp16: start one, as a new fp16 run does
+            warnings.warn(f"the checkpoint holds no gradient scaler (it was not written in fp16); this fp16 run "
+                          f"starts a fresh one at scale {self.scaler.get_scale():g}", stacklevel=2)
+        else:
+            self.scaler.load_state_dict(sd["scaler"])   # a no-op on a disabled scaler
         self.updates = int(sd["updates"])
 
     def load_pretrained(self, snapshot_state: Dict[str, Any]) -> List[str]:

@@ -30,14 +30,26 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+def cuda_has_native_bf16(device: torch.device) -> bool:
+    """bf16 units on this CUDA device (compute capability 8.0+, Ampere and later; ROCm: every arch).
+
+    Not `torch.cuda.is_bf16_supported()`: by default it also counts emulation (it creates a bf16 tensor
+    and says yes on V100 / T4, where bf16 matmuls run emulated and slowly), and it asks about the current
+    device rather than this one (torch/cuda/__init__.py, is_bf16_supported(including_emulation=True))."""
+    if torch.version.hip:
+        return True
+    index = device.index if device.index is not None else torch.cuda.current_device()
+    return torch.cuda.get_device_properties(index).major >= 8
+
+
 def resolve_precision(name: str, device: torch.device) -> str:
-    """auto -> bf16 on CUDA if supported (else fp16), CPU_AUTO_PRECISION on CPU."""
+    """auto -> bf16 on CUDA devices with native bf16 (else fp16), CPU_AUTO_PRECISION on CPU."""
     if name != "auto":
         if name == "fp16" and device.type == "cpu":
             raise ValueError("precision=fp16 needs CUDA (use bf16 or fp32 on CPU)")
         return name
     if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+        return "bf16" if cuda_has_native_bf16(device) else "fp16"
     return CPU_AUTO_PRECISION if cpu_has_native_bf16() else "fp32"
 
 
