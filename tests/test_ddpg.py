@@ -346,3 +346,18 @@ def test_state_resume_after_a_kill_continues_the_same_run(tmp_path, monkeypatch)
     sa, sb = Checkpointer(whole).load_latest(), Checkpointer(cut).load_latest()
     assert sa["counters"]["frames"] == sb["counters"]["frames"] == 600
     assert sa["counters"]["updates"] == sb["counters"]["updates"] == sb["agent"]["updates"]
+
+
+def test_report_layout_of_state_runs():
+    """State arms follow the paper's state tables after the Dreamer's rows; the ablations are a group apart."""
+    from dreamer_peac.analysis.layout import arm_group, display_name, sort_arms
+
+    arms = [("peac", "ddpg/official"), ("ddpg", "ddpg/official"), ("lbs_context", "ddpg/official"),
+            ("becl", "ddpg/official"), ("icm", "ddpg/official"), ("peac_lbs", "official"), ("peac", "official")]
+    assert sort_arms(arms) == [("peac_lbs", "official"), ("peac", "official"), ("icm", "ddpg/official"),
+                               ("becl", "ddpg/official"), ("peac", "ddpg/official"),
+                               ("lbs_context", "ddpg/official"), ("ddpg", "ddpg/official")]
+    assert arm_group(("becl", "ddpg/official")) == "DDPG: State-based DMC"
+    assert arm_group(("lbs_context", "ddpg/official")) == "DDPG: Context ablation"
+    assert arm_group(("lbs_context", "official")) != arm_group(("lbs_context", "ddpg/official"))
+    assert display_name("proto") == "ProtoRL" and display_name("becl") == "BeCL"

@@ -23,6 +23,12 @@ its registry name.
 
 A table row is an *arm*: (method, protocol variant). Runs of different `protocol.variant` never share a
 row (see runs.VARIANTS).
+
+Runs of another backbone carry it in the variant (`ddpg/official`, runs.variant_label) and follow that
+backbone's layout, after the Dreamer's rows. The state-based DDPG rows are the paper's state tables
+(`table_dmc_state`, `table_dmc_state_eval`, `table_dmc_state_rliable`): ICM, RND, Disagreement, ProtoRL,
+LBS, DIAYN, SMM, APS, CIC, BeCL, PEAC; the context ablations (`table_app_abla_context_state`) form their
+own group below them, and plain DDPG (no pre-training) comes last.
 """
 from __future__ import annotations
 
@@ -42,9 +48,40 @@ PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
                    ("lbs_context", "LBS-Context"), ("peac_lbs", "PEAC-LBS"), ("peac", "PEAC"))),
     (OTHER, (("dreamer", "DreamerV2"),)),
 )
+STATE, ABLATION = "State-based DMC", "Context ablation"
+# the state-based DDPG tables, in the paper's row order
+BACKBONE_LAYOUTS: Dict[str, Tuple] = {
+    "ddpg": (
+        (STATE, (("icm", "ICM"), ("rnd", "RND"), ("disagreement", "Disagreement"), ("proto", "ProtoRL"),
+                 ("lbs", "LBS"), ("diayn", "DIAYN"), ("smm", "SMM"), ("aps", "APS"), ("cic", "CIC"),
+                 ("becl", "BeCL"), ("peac", "PEAC"))),
+        (ABLATION, (("lbs_context", "LBS-Context"), ("diayn_context", "DIAYN-Context"))),
+        (OTHER, (("ddpg", "DDPG"),)),
+    ),
+}
 _POSITION: Dict[str, Tuple[int, int]] = {m: (gi, mi) for gi, (_, ms) in enumerate(PAPER_LAYOUT)
                                          for mi, (m, _) in enumerate(ms)}
 _TABLE_NAME: Dict[str, str] = {m: name for _, ms in PAPER_LAYOUT for m, name in ms}
+for _layout in BACKBONE_LAYOUTS.values():
+    for _, _ms in _layout:
+        for _m, _name in _ms:
+            _TABLE_NAME.setdefault(_m, _name)
+_BACKBONE_ORDER = ("dreamer",) + tuple(BACKBONE_LAYOUTS)
+
+
+def arm_backbone(arm: Tuple[str, str]) -> str:
+    """The backbone of an arm: the prefix of its variant label (`ddpg/official`), else the Dreamer."""
+    variant = arm[1]
+    return variant.split("/", 1)[0] if "/" in variant else "dreamer"
+
+
+def _backbone_position(backbone: str, method: str) -> Tuple[int, int]:
+    layout = BACKBONE_LAYOUTS[backbone]
+    for gi, (_, ms) in enumerate(layout):
+        for mi, (m, _) in enumerate(ms):
+            if m == method:
+                return gi, mi
+    return len(layout) - 1, len(layout[-1][1])   # unknown: last group, after its rows
 
 # Column order of the paper's detailed tables: walker-mass, quadruped-mass, quadruped-damping;
 # stand, walk, run, flip / jump. Other suites and tasks follow, sorted by name.
@@ -74,10 +111,16 @@ def method_sort_key(method: str) -> Tuple[int, int, str]:
 
 
 def arm_sort_key(arm: Tuple[str, str]) -> Tuple:
-    """(method, variant): the method's paper position, then official, symmetric, unknown, others by name."""
+    """(method, variant): the backbone (the Dreamer first), the method's paper position in that backbone's
+    layout, then official, symmetric, unknown, others by name."""
     method, variant = arm
-    vi = VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
-    return method_sort_key(method) + (vi, variant)
+    backbone = arm_backbone(arm)
+    base = variant.split("/", 1)[1] if "/" in variant else variant
+    vi = VARIANTS.index(base) if base in VARIANTS else len(VARIANTS)
+    bi = _BACKBONE_ORDER.index(backbone) if backbone in _BACKBONE_ORDER else len(_BACKBONE_ORDER)
+    pos = (_backbone_position(backbone, method) + (method,) if backbone in BACKBONE_LAYOUTS
+           else method_sort_key(method))
+    return (bi, backbone) + pos + (vi, variant)
 
 
 def sort_arms(arms) -> list:
@@ -85,7 +128,12 @@ def sort_arms(arms) -> list:
 
 
 def arm_group(arm: Tuple[str, str]) -> str:
-    """The group heading of an arm's row. Unknown methods and Dreamer share the last group."""
+    """The group heading of an arm's row. Unknown methods and Dreamer share the last group; another
+    backbone's rows carry its name (`DDPG: State-based DMC`)."""
+    backbone = arm_backbone(arm)
+    if backbone in BACKBONE_LAYOUTS:
+        layout = BACKBONE_LAYOUTS[backbone]
+        return f"{backbone.upper()}: {layout[_backbone_position(backbone, arm[0])[0]][0]}"
     return method_group(arm[0])
 
 
