@@ -14,6 +14,18 @@ submitted at all, so running the same sweep again continues it and a finished sw
 The sweep folder must be one that every Ray node sees at the same path (a shared filesystem on a
 cluster): fine-tunings read their pre-training's snapshot from it, and the table reads the run folders.
 
+Devices. A run that asks for no GPU sees none: Ray 2.60 leaves CUDA_VISIBLE_DEVICES alone for tasks
+with zero GPUs (ray/_private/utils.py set_visible_accelerator_ids, RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO),
+so such a task would see every GPU and take cuda:0 through train.device=auto; its worker starts with
+CUDA_VISIBLE_DEVICES="" (runtime_env), and `claim_devices` sets it again. A run with GPUs sees only
+those Ray gave it (Ray sets CUDA_VISIBLE_DEVICES to them) and gets a fresh worker process (max_calls=1;
+Ray applies that default only to `ray.remote(num_gpus=...)`, not to `.options(num_gpus=...)`,
+ray/remote_function.py:116-130), so no run inherits another's CUDA context or cached memory, and zero-GPU
+workers (another runtime_env) are never handed a GPU run, nor GPU-run workers anything else. MuJoCo's EGL device is the run's GPU
+(MUJOCO_EGL_DEVICE_ID, envs/rendering.py assign_egl_device; robosuite too, envs/robosuite_env.py).
+Each attempt's line in sweep_attempts.jsonl records its Ray GPU ids, CUDA_VISIBLE_DEVICES, EGL device
+and Ray node.
+
 Files: <root>/<method>-<suite>/s<seed>/{pretrain,finetune-<task>}/ (runs), each with
 sweep_attempts.jsonl (one line per attempt: sweep id, attempt, host, pid, resumed from frame);
 <root>/sweep.csv (the live table); <root>/report/ (the report).
@@ -105,14 +117,57 @@ def describe(stages: Sequence[Stage], opts: SweepOptions) -> str:
 # ----------------------------------------------------------------------------------------------
 # One run, inside a Ray worker
 # ----------------------------------------------------------------------------------------------
+def task_options(opts: SweepOptions) -> dict:
+    """The Ray options of every run (see the module docstring, Devices)."""
+    import torch
+
+    from .checkpoint import TRUST_ENV, trusted_by_default
+
+    # a runtime_env of their own for GPU runs as well: Ray hands a task only to workers started for its
+    # runtime_env, so a GPU run never lands on a worker that ran anything else before (max_calls=1 ends each)
+    env_vars = {"DREAMER_PEAC_SWEEP_WORKER": "gpu" if opts.gpus_per_run > 0 else "cpu"}
+    if opts.gpus_per_run == 0:
+        env_vars["CUDA_VISIBLE_DEVICES"] = ""
+    if trusted_by_default():   # --trust-file: the runs load what the driver was told to trust
+        env_vars[TRUST_ENV] = "1"
+    options = dict(num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run, max_retries=opts.retries,
+                   # an exception inside a run is a real failure (no retry), except running out of GPU memory,
+                   # which a run packed beside another (--gpus-per-run < 1) may not hit on its next try
+                   retry_exceptions=[torch.cuda.OutOfMemoryError])
+    if opts.gpus_per_run > 0:
+        options["max_calls"] = 1
+    options["runtime_env"] = {"env_vars": env_vars}
+    return options
+
+
+def claim_devices() -> dict:
+    """In the run's Ray worker, before the run touches CUDA or GL: hide every GPU from a run that Ray gave
+    none, and point MuJoCo's EGL at the GPU of a run that has one. -> what the run sees."""
+    import ray
+
+    gpus = [str(g) for g in ray.get_runtime_context().get_accelerator_ids().get("GPU", [])]
+    if not gpus:
+        os.environ["CUDA_VISIBLE_DEVICES"] = ""
+    else:
+        try:
+            from envs.rendering import ensure_backend
+
+            ensure_backend()   # the backend, and with EGL the device of CUDA_VISIBLE_DEVICES's first GPU
+        except Exception:  # noqa: BLE001 - the run itself meets the same error and reports it
+            pass
+    return dict(gpus=gpus, cuda_visible_devices=os.environ.get("CUDA_VISIBLE_DEVICES"),
+                egl_device=os.environ.get("MUJOCO_EGL_DEVICE_ID"), node=ray.get_runtime_context().get_node_id())
+
+
 def execute(stage: Stage, sweep_id: str, upstream: Optional[dict] = None) -> dict:
     """Run one stage to its end (resuming its checkpoint if any) and note the attempt in its folder.
     `upstream` is the pre-training's result: Ray passes it only once that task has finished."""
+    seen = claim_devices()
     run_dir = Path(stage.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     attempts = [a for a in read_attempts(run_dir) if a.get("sweep") == sweep_id and "pid" in a]
     note = dict(sweep=sweep_id, attempt=len(attempts) + 1, host=socket.gethostname(), pid=os.getpid(),
-                started=time.time(), resumed_from=_checkpoint_frame(run_dir))
+                started=time.time(), resumed_from=_checkpoint_frame(run_dir), **seen)
     with open(run_dir / ATTEMPTS, "a") as f:
         f.write(json.dumps(note) + "\n")
     try:
@@ -190,13 +245,8 @@ def submit(stages: Sequence[Stage], table: "Table", opts: SweepOptions) -> None:
     """One Ray task per unfinished run; a fine-tuning takes its pre-training's result as an argument,
     so Ray starts it only once that one has finished."""
     import ray
-    import torch
 
-    task = ray.remote(execute).options(
-        num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run, max_retries=opts.retries,
-        # an exception inside a run is a real failure (no retry), except running out of GPU memory,
-        # which a run packed beside another (--gpus-per-run < 1) may not hit on its next try
-        retry_exceptions=[torch.cuda.OutOfMemoryError])
+    task = ray.remote(**task_options(opts))(execute)   # max_calls is an argument of ray.remote only
     refs: Dict[Path, object] = {}
     for stage in stages:
         row = table.rows[stage.run_dir]
@@ -297,13 +347,15 @@ class Table:
 
     def line(self, r: Row) -> dict:
         prog = progress(r.stage.run_dir)
-        starts = [a for a in read_attempts(r.stage.run_dir) if a.get("sweep") == self.sweep_id and "pid" in a]
+        mine = [a for a in read_attempts(r.stage.run_dir) if a.get("sweep") == self.sweep_id]
+        starts = [a for a in mine if "pid" in a]
         attempts = len(starts)
+        note = r.note or retry_note(mine)
         if r.state == "running" and prog["fps"] == "" and starts:  # before the run's first log line
             elapsed = time.time() - starts[-1]["started"]
             prog["fps"] = max(0, prog["frames"] - starts[-1]["resumed_from"]) / max(elapsed, 1e-9)
         return dict(run=r.stage.name, state=r.state, frames=prog["frames"], target_frames=prog["target"],
-                    fps=prog["fps"], eval_return=prog["eval_return"], attempts=attempts, note=r.note)
+                    fps=prog["fps"], eval_return=prog["eval_return"], attempts=attempts, note=note)
 
     def lines(self) -> List[dict]:
         return [self.line(r) for r in self.rows.values()]
@@ -317,7 +369,7 @@ class Table:
             fps = f"{d['fps']:.0f}" if d["fps"] != "" else ""
             ret = f"{d['eval_return']:.1f}" if d["eval_return"] != "" else ""
             out.append(f"{d['run']:<44} {d['state']:<8} {frames:>17} {fps:>7} {ret:>11} {d['attempts']:>5}  "
-                       f"{d['note'][:80]}")
+                       f"{d['note'][:110]}")
         return "\n".join(out)
 
     def write_csv(self) -> None:
@@ -327,6 +379,25 @@ class Table:
             w.writeheader()
             w.writerows(self.lines())
         tmp.replace(self.csv_path)
+
+
+def retry_note(attempts: Sequence[dict]) -> str:
+    """What the table says about a run that Ray started again: which tries died without a result (a
+    killed worker, a lost node) and where the last one resumed from. Empty for a run tried once."""
+    starts = [a for a in attempts if "pid" in a]
+    if len(starts) < 2:
+        return ""
+    failed = {a.get("attempt") for a in attempts if "error" in a}
+    died = [a for a in starts[:-1] if a.get("attempt") not in failed]
+    last = starts[-1]
+
+    def where(a):
+        return f"node {str(a.get('node') or '')[:8]}" if a.get("node") else f"host {a.get('host')}"
+
+    lost = ",".join(str(a.get("attempt")) for a in died) or "?"
+    place = f" on {where(died[-1])}" if died else ""
+    return (f"retried: try {lost} lost{place} (worker or node died); try {last.get('attempt')} on "
+            f"{where(last)} resumed at frame {last.get('resumed_from', 0)}")
 
 
 def error_text(exc: BaseException) -> str:

@@ -54,6 +54,7 @@ Choices (fixed for every arm, so that only the robot differs):
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from typing import Dict, List, Mapping, Optional, Sequence
@@ -96,9 +97,34 @@ def _robosuite():
         ensure_backend()
         if os.environ.get("DREAMER_PEAC_ROBOSUITE_VERBOSE", "") in ("", "0"):
             logging.getLogger("robosuite_logs").addFilter(_QuietFilter())
-        import robosuite  # noqa: PLC0415
+        with robosuite_egl_device():
+            import robosuite  # noqa: PLC0415
         _rs = robosuite
     return _rs
+
+
+@contextlib.contextmanager
+def robosuite_egl_device():
+    """robosuite's EGL picks its device from ``MUJOCO_EGL_DEVICE_ID``, else from ``CUDA_VISIBLE_DEVICES``
+    read as an EGL index (robosuite/renderers/context/egl_context.py:36-64), which fails on "" (a
+    zero-GPU run), on GPU UUIDs and on an index out of EGL's range, and is another numbering than
+    EGL's anyway. So with EGL, ``MUJOCO_EGL_DEVICE_ID`` is always set for it: the device that
+    :func:`envs.rendering.assign_egl_device` found for the process's GPU (ensure_backend sets it), else
+    0, where MuJoCo's own EGL starts. During the import, robosuite also asserts that this id is a
+    substring of ``CUDA_VISIBLE_DEVICES`` (utils/binding_utils.py:29-35, true only when EGL and CUDA
+    number alike), so ``CUDA_VISIBLE_DEVICES`` is hidden from that one check and put back at once (the
+    import initialises no CUDA; the variable is the same before and after)."""
+    if os.environ.get("MUJOCO_GL", "").strip().lower() != "egl":
+        yield
+        return
+    if not os.environ.get("MUJOCO_EGL_DEVICE_ID", "").strip():
+        os.environ["MUJOCO_EGL_DEVICE_ID"] = "0"
+    visible = os.environ.pop("CUDA_VISIBLE_DEVICES", None)
+    try:
+        yield
+    finally:
+        if visible is not None:
+            os.environ["CUDA_VISIBLE_DEVICES"] = visible
 
 
 # ---------------------------------------------------------------------------------------------

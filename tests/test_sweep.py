@@ -1,6 +1,13 @@
 """Ray sweeps on this machine: a 2 x 1 x 1 grid ends with its report, a re-run does no work, a fine-tuning
-whose worker is SIGKILLed resumes from its checkpoint, and a run that fails for a real reason is marked
-failed while its fine-tuning is skipped.
+whose worker is SIGKILLed resumes from its checkpoint, a run that fails for a real reason is marked
+failed while its fine-tuning is skipped, a zero-GPU run sees no CUDA device, and a GPU run sees only its
+GPU, in a worker of its own.
+
+The local Ray declares two GPUs, and starts as it would on a two-GPU machine where every GPU is
+visible (CUDA_VISIBLE_DEVICES=0,1 in its environment). On this CPU machine the GPUs do not exist, but
+Ray hands them out and sets CUDA_VISIBLE_DEVICES as it does on a GPU machine, which is what the device
+tests read (torch then finds no CUDA device and the runs train on the CPU). On a one-GPU machine the
+second id names no device, and the runs given it train on the CPU as well.
 
 One local Ray session and one sweep folder serve the whole module (Ray's start-up dominates), so the
 tests build on each other in file order. Tiny state-vector runs (no rendering), 40-frame episodes.
@@ -21,7 +28,7 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip("ray")
 
 from dreamer_peac.cli import main  # noqa: E402
-from dreamer_peac.sweep import read_attempts  # noqa: E402
+from dreamer_peac.sweep import ATTEMPTS, SweepOptions, read_attempts, task_options  # noqa: E402
 
 TINY = ["preset=small", "model.obs=state", "env.episode_frames=40", "train.batch_size=4", "train.batch_length=8",
         "train.seed_frames=80", "train.train_every=40", "train.log_every=80", "train.replay_capacity=10000",
@@ -32,15 +39,23 @@ FT = ["finetune.train.frames=160", "finetune.train.seed_frames=80", "finetune.tr
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
-             object_store_memory=100 * 1024 ** 2)
+    before = os.environ.get("CUDA_VISIBLE_DEVICES")
+    os.environ["CUDA_VISIBLE_DEVICES"] = "0,1"   # Ray's processes inherit it, as on a GPU machine
+    try:
+        ray.init(address="local", num_cpus=2, num_gpus=2, include_dashboard=False, log_to_driver=False,
+                 object_store_memory=100 * 1024 ** 2)
+    finally:
+        if before is None:
+            del os.environ["CUDA_VISIBLE_DEVICES"]
+        else:
+            os.environ["CUDA_VISIBLE_DEVICES"] = before
     assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
     yield tmp_path_factory.mktemp("sweep")
     ray.shutdown()
 
 
-def sweep(root, *words):
-    return main(["sweep", *words, *TINY, "--root", str(root), "--refresh", "0.2", "--reps", "50"])
+def sweep(root, *words, options=()):
+    return main(["sweep", *words, *TINY, "--root", str(root), "--refresh", "0.2", "--reps", "50", *options])
 
 
 def table(root):
@@ -105,7 +120,8 @@ def test_a_killed_finetuning_resumes_from_its_checkpoint(root):
 
 
 def test_a_real_failure_is_marked_and_its_finetunings_skipped(root, capsys):
-    # seed 1's pre-training asks for a GPU that this machine does not have: a config error at run time
+    # seed 1's pre-training asks for CUDA in a run given no GPU (--gpus-per-run 0), which sees no CUDA
+    # device on any machine: a config error at run time
     rc = sweep(root, "methods=peac", "suites=walker_mass", "seeds=1", "tasks=stand", *FT, "train.device=cuda")
     assert rc == 1
     rows = table(root)
@@ -114,3 +130,35 @@ def test_a_real_failure_is_marked_and_its_finetunings_skipped(root, capsys):
     assert ft["state"] == "skipped" and "peac-walker_mass/s1/pretrain failed" in ft["note"]
     assert not (root / "peac-walker_mass" / "s1" / "finetune-stand").exists()
     assert "failed" in capsys.readouterr().err
+
+
+def test_zero_gpu_runs_see_no_cuda_device(root):
+    """Ray 2.60 leaves CUDA_VISIBLE_DEVICES alone for zero-GPU tasks (so they would see every GPU); every
+    attempt so far (--gpus-per-run 0) ran with it empty, on a node that has GPUs."""
+    attempts = [a for run in root.rglob(ATTEMPTS) for a in read_attempts(run.parent) if "pid" in a]
+    assert len(attempts) >= 4
+    assert all(a["gpus"] == [] and a["cuda_visible_devices"] == "" for a in attempts), attempts
+    def probe_env():   # nested: shipped by value (the workers cannot import this test module)
+        return os.environ.get("CUDA_VISIBLE_DEVICES")
+
+    # the premise: a zero-GPU task with Ray's own options sees the GPUs of the node's environment
+    assert ray.get(ray.remote(num_cpus=1, num_gpus=0)(probe_env).remote()) == "0,1"
+    assert ray.get(ray.remote(**task_options(SweepOptions()))(probe_env).remote()) == ""
+
+
+def test_gpu_runs_see_only_their_gpu_in_a_fresh_worker(root):
+    words = ["methods=peac", "suites=walker_mass", "seeds=2,3", "tasks=stand", *FT]
+    assert sweep(root, *words, options=["--gpus-per-run", "1"]) == 0
+    runs = [root / "peac-walker_mass" / f"s{seed}" / r for seed in (2, 3) for r in ("pretrain", "finetune-stand")]
+    attempts = [a for run in runs for a in read_attempts(run) if "pid" in a]
+    assert len(attempts) == 4
+    for a in attempts:
+        assert len(a["gpus"]) == 1 and a["gpus"][0] in ("0", "1")
+        assert a["cuda_visible_devices"] == a["gpus"][0]  # only the GPU Ray gave it
+    # one worker process per GPU run: no run inherits another's CUDA context (nor a CPU run's process)
+    assert len({a["pid"] for a in attempts}) == 4
+    earlier = {a["pid"] for run in root.rglob(ATTEMPTS) if run.parent not in runs for a in read_attempts(run.parent)
+               if "pid" in a}
+    assert earlier and not earlier & {a["pid"] for a in attempts}
+    assert task_options(SweepOptions(gpus_per_run=0.5))["max_calls"] == 1
+    assert "max_calls" not in task_options(SweepOptions())
