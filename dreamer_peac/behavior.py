@@ -27,7 +27,9 @@ Tensor = torch.Tensor
 
 
 def lambda_return(reward: Tensor, value: Tensor, discount: Tensor, bootstrap: Tensor, lam: float) -> Tensor:
-    """reward, value, discount (H, N); bootstrap (N,) = V(feat_H) -> returns (H, N)."""
+    """reward, value, discount (H, N); bootstrap (N,) = V(feat_H) -> returns (H, N), float32: the arithmetic
+    runs in fp32 whatever the inputs' dtype (bf16 returns of 50-100 would be rounded to 0.25-0.5)."""
+    reward, value, discount, bootstrap = (x.float() for x in (reward, value, discount, bootstrap))
     next_value = torch.cat([value[1:], bootstrap[None]], 0)
     inputs = reward + discount * next_value * (1 - lam)
     out, last = [], bootstrap

@@ -690,3 +690,47 @@ def test_skill_discriminators_official_pairs_keep_step_0():
             want = torch.nn.functional.cross_entropy(logits[:, 1:].flatten(0, 1), b["skill"][:, :-1].argmax(-1).flatten())
         assert got.item() == pytest.approx(want.item(), rel=1e-5)
 
+
+# ---- bf16 autocast: value / reward outputs and lambda-returns stay fp32 ----------------------------
+def test_value_and_reward_head_outputs_are_fp32_under_bf16_autocast():
+    """A bf16 Linear rounds 75.3 to 75.5 (8 significant bits); the output layers of the reward, critic and
+    successor-feature heads run in fp32, so only their hidden layers follow autocast."""
+    from dreamer_peac.methods.urlb import SFCritic
+    from dreamer_peac.nets import ScalarHead
+    torch.manual_seed(0)
+    for head in (ScalarHead(6, 2, 8), SFCritic(6, 3, 2, 8)):
+        last = head.net[-1]
+        with torch.no_grad():
+            last.weight.mul_(0.01)
+            last.bias.fill_(75.3)
+        hidden = {}
+        head.net[-2].register_forward_hook(lambda mod, inp, out: hidden.setdefault("h", out))
+        x = torch.randn(5, 6)
+        x[:, -3:] = torch.tensor([1.0, 0.0, 0.0])
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = head(x)
+        assert out.dtype == torch.float32
+        want = torch.nn.functional.linear(hidden["h"].float(), last.weight, last.bias)
+        want = want.squeeze(-1) if isinstance(head, ScalarHead) else want[:, 0]
+        assert torch.allclose(out, want, rtol=0, atol=1e-5)
+        assert not torch.allclose(out, out.bfloat16().float(), rtol=0, atol=1e-3)   # not bf16-rounded
+
+
+def test_lambda_return_is_computed_in_fp32():
+    """bf16 inputs (a bf16 critic under autocast): the recursion runs in fp32, so the returns carry no
+    rounding beyond the inputs' own (bf16 arithmetic would round returns of 60-90 to 0.25-0.5)."""
+    from dreamer_peac.behavior import lambda_return
+    g = torch.Generator().manual_seed(0)
+    H, N, lam = 15, 7, 0.95
+    reward, value = torch.rand(H, N, generator=g), 60 + 30 * torch.rand(H, N, generator=g)
+    disc, boot = torch.full((H, N), 0.99), 60 + 30 * torch.rand(N, generator=g)
+    ins = [x.bfloat16() for x in (reward, value, disc, boot)]
+    got = lambda_return(*ins, lam)
+    r, v, d, b = (x.double() for x in ins)                  # float64 reference on the same (rounded) inputs
+    nxt, last, ref = torch.cat([v[1:], b[None]], 0), b, []
+    for t in reversed(range(H)):
+        last = r[t] + d[t] * ((1 - lam) * nxt[t] + lam * last)
+        ref.append(last)
+    ref = torch.stack(ref[::-1])
+    assert got.dtype == torch.float32
+    assert torch.allclose(got.double(), ref, rtol=1e-6, atol=0)

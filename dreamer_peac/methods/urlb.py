@@ -345,7 +345,8 @@ class SFCritic(nn.Module):
         self.skill_dim = skill_dim
 
     def forward(self, x: Tensor) -> Tensor:
-        psi = self.net(x).float()
+        from ..nets import fp32_linear
+        psi = fp32_linear(self.net[:-1](x), self.net[-1])       # a value head: its output layer in fp32
         return (psi * x[..., -self.skill_dim:].float()).sum(-1)
 
 

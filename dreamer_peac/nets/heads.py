@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Type
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .dists import ClampedNormal, TruncNormal
@@ -21,15 +22,24 @@ def mlp(inp: int, out: int, layers: int, units: int, act: Type[nn.Module] = nn.E
     return nn.Sequential(*mods)
 
 
+def fp32_linear(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
+    """layer(x) in fp32, also under autocast: the output layer of a value or reward head. From a bf16 Linear
+    a value of 50-100 comes out rounded to a multiple of 0.25-0.5 (8 significant bits), coarser than the
+    differences between the lambda-returns the critic regresses."""
+    with torch.autocast(device_type=x.device.type, enabled=False):
+        return F.linear(x.float(), layer.weight.float(), None if layer.bias is None else layer.bias.float())
+
+
 class ScalarHead(nn.Module):
-    """MLP(inp -> 1): the mean of a unit-variance Normal (reward, critic, LBS). (..., inp) -> (...)."""
+    """MLP(inp -> 1): the mean of a unit-variance Normal (reward, critic, LBS). (..., inp) -> (...) float32;
+    the hidden layers follow autocast, the output layer runs in fp32 (`fp32_linear`)."""
 
     def __init__(self, inp: int, layers: int, units: int):
         super().__init__()
         self.net = mlp(inp, 1, layers, units)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x).squeeze(-1)
+        return fp32_linear(self.net[:-1](x), self.net[-1]).squeeze(-1)
 
 
 class Actor(nn.Module):
