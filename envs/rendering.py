@@ -135,6 +135,7 @@ def select_backend(log: Optional[Callable[[str], None]] = print,
 # The EGL device of the process's GPU
 # ----------------------------------------------------------------------------------------------
 EGL_DEVICE_ENV = "MUJOCO_EGL_DEVICE_ID"
+_EGL_PROBED_ENV = "DREAMER_PEAC_EGL_PROBED"   # the CUDA_VISIBLE_DEVICES whose EGL device was looked for in vain
 EGL_CUDA_DEVICE_NV = 0x323A   # EGL_NV_device_cuda: the CUDA device ordinal of an EGL device
 
 # Lists EGL's devices as JSON: [{"index", "cuda" (CUDA ordinal or null), "software" (Mesa's)}], and the
@@ -229,9 +230,12 @@ def assign_egl_device(log: Optional[Callable[[str], None]] = None, listing: Opti
     visible = os.environ.get("CUDA_VISIBLE_DEVICES")
     if visible is None or not visible.strip() or visible.strip().startswith("-"):
         return None   # no GPU named: nothing to match (a zero-GPU run renders where EGL starts)
+    if listing is None and os.environ.get(_EGL_PROBED_ENV) == visible:
+        return None   # a parent process looked already (env workers inherit its answer)
     gpu = visible.split(",")[0]
     index, how = egl_index_for_gpu(gpu, listing if listing is not None else egl_devices())
     if index is None:
+        os.environ[_EGL_PROBED_ENV] = visible
         log(f"EGL device for GPU {gpu.strip()}: not set ({how})")
         return None
     os.environ[EGL_DEVICE_ENV] = str(index)

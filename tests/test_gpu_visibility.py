@@ -50,6 +50,18 @@ def test_assign_sets_the_run_gpus_egl_device(monkeypatch):
     assert assign_egl_device(listing=NVIDIA) == "1"
 
 
+def test_a_vain_egl_probe_is_not_repeated_by_child_processes(monkeypatch):
+    calls = []
+    monkeypatch.setattr(rendering, "egl_devices", lambda timeout=0: calls.append(1) or SOFTWARE)
+    monkeypatch.delenv(EGL_DEVICE_ENV, raising=False)
+    monkeypatch.delenv("DREAMER_PEAC_EGL_PROBED", raising=False)
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0")
+    assert assign_egl_device() is None and assign_egl_device() is None
+    assert calls == [1]     # the answer is in the environment, which env workers inherit
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "1")   # another GPU: looked for again
+    assert assign_egl_device() is None and calls == [1, 1]
+
+
 def test_ensure_backend_assigns_the_device_with_egl(monkeypatch):
     monkeypatch.setattr(rendering, "_chosen", None)
     monkeypatch.setattr(rendering, "egl_devices", lambda timeout=0: NVIDIA)
