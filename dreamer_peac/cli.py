@@ -68,7 +68,7 @@ def cmd_protocol(args) -> int:
 def cmd_sweep(args) -> int:
     from .sweep import SweepOptions, run_sweep
 
-    lists, ft, rest = grid_words(args.overrides, ["methods", "suites", "seeds", "tasks"])
+    lists, ft, rest = grid_words(args.overrides, ["methods", "suites", "seeds", "tasks", "backbones"])
     for key in ("methods", "suites"):
         if not lists.get(key):
             raise ConfigError(f"sweep needs {key}=a,b (e.g. methods=peac_lbs,lbs suites=walker_mass)")
@@ -76,7 +76,8 @@ def cmd_sweep(args) -> int:
                         cpus_per_run=args.cpus_per_run, retries=args.retries, dry_run=args.dry_run,
                         refresh_s=args.refresh, report=not args.no_report, report_reps=args.reps)
     return run_sweep(lists["methods"], lists["suites"], int_list("seeds", lists.get("seeds", ["0"])),
-                     tasks=lists.get("tasks"), overrides=rest, finetune_overrides=ft, opts=opts)
+                     tasks=lists.get("tasks"), overrides=rest, finetune_overrides=ft, opts=opts,
+                     backbones=lists.get("backbones") or ())
 
 
 def cmd_eval(args) -> int:
@@ -149,9 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("overrides", nargs="*")
     sp.add_argument("--root", default="runs/protocol", help="folder for the grid's runs")
     add_trust_flag(sp)
-    sp = sub.add_parser("sweep", help="the grid methods x suites x seeds (then every task) on Ray, then the "
-                                      "report (methods=a,b suites=x,y seeds=0,1,2; tasks=, finetune.KEY=VALUE "
-                                      "and config overrides as for protocol)")
+    sp = sub.add_parser("sweep", help="the grid [backbones x] methods x suites x seeds (then every task) on Ray, "
+                                      "then the report (methods=a,b suites=x,y seeds=0,1,2; backbones=dreamer,ddpg, "
+                                      "tasks=, finetune.KEY=VALUE and config overrides as for protocol)")
     sp.add_argument("overrides", nargs="*")
     sp.add_argument("--root", default="runs/sweep", help="the sweep folder (runs, sweep.csv, report/)")
     sp.add_argument("--address", default=None, help="an existing Ray cluster, HOST:PORT (default: $RAY_ADDRESS, "

@@ -68,11 +68,16 @@ class SweepOptions:
 # ----------------------------------------------------------------------------------------------
 def plan_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int],
                tasks: Optional[Sequence[str]], overrides: Sequence[str], finetune_overrides: Sequence[str],
-               opts: SweepOptions) -> List[Stage]:
-    """Every stage of the grid, checked before anything runs (as `protocol` checks its own)."""
-    clash = [w for w in overrides if w.split("=", 1)[0] in ("method", "method.name", "env.suite")]
+               opts: SweepOptions, backbones: Sequence[str] = ()) -> List[Stage]:
+    """Every stage of the grid (backbones x methods x suites x seeds, then every task), checked before
+    anything runs (as `protocol` checks its own). `backbones` empty: the overrides' backbone (default the
+    Dreamer)."""
+    keys = ("method", "method.name", "env.suite") + (("backbone",) if backbones else ())
+    clash = [w for w in overrides if w.split("=", 1)[0] in keys]
     if clash:
-        raise ConfigError(f"sweep takes methods= and suites= lists; drop {clash}")
+        raise ConfigError(f"sweep takes methods=, suites= (and backbones=) lists; drop {clash}")
+    if len(set(backbones)) != len(backbones):
+        raise ConfigError("backbones= must not repeat a value")
     if len(set(methods)) != len(methods) or len(set(suites)) != len(suites) or len(set(seeds)) != len(seeds):
         raise ConfigError("methods=, suites= and seeds= must not repeat a value")
     if opts.cpus_per_run <= 0 or opts.gpus_per_run < 0 or opts.retries < 0:
@@ -82,10 +87,12 @@ def plan_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[in
     ft_extra = run_words(list(overrides) + list(finetune_overrides), opts)
     root = str(Path(opts.root).resolve())  # workers may start in another folder
     stages: List[Stage] = []
-    for method in methods:
-        for suite in suites:
-            stages += plan_protocol(list(overrides) + extra + [f"method={method}", f"env.suite={suite}"], seeds,
-                                    tasks, root, list(finetune_overrides) + ft_extra)
+    for backbone in backbones or [None]:
+        pick = [f"backbone={backbone}"] if backbone else []
+        for method in methods:
+            for suite in suites:
+                stages += plan_protocol(list(overrides) + extra + pick + [f"method={method}", f"env.suite={suite}"],
+                                        seeds, tasks, root, list(finetune_overrides) + ft_extra)
     return stages
 
 
@@ -197,9 +204,10 @@ def read_attempts(run_dir: Path) -> List[dict]:
 # ----------------------------------------------------------------------------------------------
 def run_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int],
               tasks: Optional[Sequence[str]] = None, overrides: Sequence[str] = (),
-              finetune_overrides: Sequence[str] = (), opts: SweepOptions = SweepOptions()) -> int:
+              finetune_overrides: Sequence[str] = (), opts: SweepOptions = SweepOptions(),
+              backbones: Sequence[str] = ()) -> int:
     """Returns 0 when every run is done, 1 when some failed or were skipped (the table says why)."""
-    stages = plan_sweep(methods, suites, seeds, tasks, overrides, finetune_overrides, opts)
+    stages = plan_sweep(methods, suites, seeds, tasks, overrides, finetune_overrides, opts, backbones)
     if opts.dry_run:
         print(describe(stages, opts))
         return 0

@@ -361,3 +361,18 @@ def test_report_layout_of_state_runs():
     assert arm_group(("lbs_context", "ddpg/official")) == "DDPG: Context ablation"
     assert arm_group(("lbs_context", "official")) != arm_group(("lbs_context", "ddpg/official"))
     assert display_name("proto") == "ProtoRL" and display_name("becl") == "BeCL"
+
+
+def test_sweep_plans_every_backbone_and_refuses_unsupported_pairs(tmp_path):
+    from dreamer_peac.sweep import SweepOptions, plan_sweep
+
+    opts = SweepOptions(root=str(tmp_path))
+    stages = plan_sweep(["peac"], ["walker_mass"], [0], ["stand"], [], [], opts, backbones=["dreamer", "ddpg"])
+    names = [s.name for s in stages]
+    assert names == ["peac-walker_mass/s0/pretrain", "peac-walker_mass/s0/finetune-stand",
+                     "ddpg-peac-walker_mass/s0/pretrain", "ddpg-peac-walker_mass/s0/finetune-stand"]
+    assert "backbone=ddpg" in stages[2].words
+    with pytest.raises(ConfigError, match="backbone=dreamer"):
+        plan_sweep(["peac_lbs"], ["walker_mass"], [0], ["stand"], [], [], opts, backbones=["ddpg"])
+    with pytest.raises(ConfigError, match="drop"):
+        plan_sweep(["peac"], ["walker_mass"], [0], None, ["backbone=ddpg"], [], opts, backbones=["ddpg"])
