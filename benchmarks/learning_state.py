@@ -145,8 +145,8 @@ def heldout_accuracy(snapshot: Path, episodes: int, seed: int) -> dict:
 
 
 def peac_disc_states(args, root: Path, docs: Path) -> None:
-    snaps = [10_000, 20_000, 30_000, 50_000]
-    words = COMMON + ["method=peac", f"train.frames={snaps[-1]}", f"train.snapshot_frames={snaps}"]
+    snaps = [f for f in (10_000, 20_000, 30_000, 50_000, 100_000) if f <= args.frames]
+    words = COMMON + ["method=peac", f"train.frames={args.frames}", f"train.snapshot_frames={snaps}"]
     run = root / "peac_disc_states"
     wall = 0.0 if args.analyse else train_run("pretrain", words + ["seed=0"], run)
     rows = []
@@ -211,6 +211,7 @@ def main(argv=None) -> None:
     p.add_argument("--root", default=str(ROOT / "runs" / "learning_state"))
     p.add_argument("--docs", default=str(ROOT / "docs" / "learning"))
     p.add_argument("--episodes", type=int, default=2, help="held-out episodes per embodiment (peac_disc_states)")
+    p.add_argument("--frames", type=int, default=30_000, help="peac_disc_states pre-training frames")
     p.add_argument("--pretrain-frames", type=int, default=100_000, help="peac_finetune_run pre-training frames")
     p.add_argument("--analyse", action="store_true", help="only analyse the run folders; never train")
     args = p.parse_args(argv)

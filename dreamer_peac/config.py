@@ -229,7 +229,7 @@ class TrainConfig:
     train_every: int = 10            # frames between updates (5 agent steps)
     batch_size: int = 50
     batch_length: int = 50
-    replay_capacity: int = 2_000_000  # frames; the oldest episodes are evicted
+    replay_capacity: int = 2_000_000  # steps (agent steps: frames / action repeat); the oldest episodes are evicted
     prefetch: int = 2
     eval_every: int = 10_000         # frames; 0 disables periodic evaluation
     eval_at_start: bool = False      # also evaluate at frame 0, before any update (the zero-shot policy;

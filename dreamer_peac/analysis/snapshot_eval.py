@@ -20,7 +20,7 @@ def load_agent(path: str, task: Optional[str] = None, device: str = "auto", prec
     device and precision (not the file's). `trust`: checkpoint.load_snapshot's (None: the environment's)."""
     import envs
 
-    from ..agent import Agent
+    from ..backbones import make_agent
     from ..checkpoint import load_snapshot
     from ..trainer import env_factory, observation_spec, resolve_device
 
@@ -43,7 +43,7 @@ def load_agent(path: str, task: Optional[str] = None, device: str = "auto", prec
     obs_spec = observation_spec(probe, cfg)
     act_dim = int(probe.action_space.shape[0])
     probe.close()
-    agent = Agent(cfg, obs_spec, act_dim, suite.num_train, device)
+    agent = make_agent(cfg, obs_spec, act_dim, suite.num_train, device)
     agent.load_state_dict(state["agent"])
     return agent, cfg, suite, make_env, device, state
 
