@@ -718,7 +718,39 @@ def print_table(rows: List[Row]) -> float:
     return worst
 
 
+def main_ddpg(argv) -> int:
+    """--backbone ddpg: the state-based harnesses (parity_ddpg.py: DDPG and PEAC; parity_ddpg_explore.py:
+    ICM, RND, Disagreement, ProtoRL, LBS, LBS-Context; parity_ddpg_skill.py: DIAYN, SMM, APS, CIC, BeCL,
+    DIAYN-Context), each with its own table; the last line is the max over all of them."""
+    p = argparse.ArgumentParser(description=main_ddpg.__doc__)
+    p.add_argument("--official", required=True, help="a CEURL checkout's DMC_state/ folder (HEAD)")
+    p.add_argument("--official-73a970f", default="", help="DMC_state/ at commit 73a970f (the context ablations)")
+    p.add_argument("--sizes", default="paper", choices=["paper", "small"])
+    args = p.parse_args(argv)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import parity_ddpg
+    import parity_ddpg_explore
+    import parity_ddpg_skill
+
+    common = ["--official", args.official, "--sizes", args.sizes]
+    old = args.official_73a970f
+    worst = max(parity_ddpg.main(common),
+                parity_ddpg_explore.main(common + (["--ablations", old] if old else [])),
+                parity_ddpg_skill.main(common + (["--official-73a970f", old] if old else [])))
+    print(f"parity_max_rel_err={worst:.3g}  (backbone ddpg, every method)")
+    return 0 if worst <= 1e-5 else 1
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--backbone" in argv:
+        i = argv.index("--backbone")
+        backbone = argv[i + 1] if i + 1 < len(argv) else ""
+        del argv[i:i + 2]
+        if backbone == "ddpg":
+            return main_ddpg(argv)
+        if backbone != "dreamer":
+            raise SystemExit(f"--backbone {backbone!r}: choices dreamer, ddpg")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--official", required=True, help="path to a CEURL checkout's DMC_image/ folder")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")
