@@ -2,7 +2,8 @@
 
 A run's method / suite / task / seed / phase are read from its eval.jsonl records; where a record lacks
 them, from the run's ``config.yaml`` (``method.name``, ``env.suite``, ``env.task``, ``seed``, ``phase``).
-The protocol variant (``protocol.variant``: ``official`` or ``symmetric``, issue 9) is read from
+The protocol variant (``protocol.variant``: ``official``, ``corrected`` (the official fine-tuning with the
+baselines' corrected forms) or ``symmetric``) is read from
 config.yaml only. A run whose config.yaml has no such key (or no config.yaml at all) predates the key
 and is labelled ``unknown``: nothing says which fine-tuning rules it ran under.
 
@@ -27,7 +28,7 @@ import yaml
 SPLITS = ("train", "unseen")
 REQUIRED_FIELDS = ("frame", "embodiment_id", "split", "return_mean")
 ID_FIELDS = ("method", "suite", "task", "seed")
-VARIANTS = ("official", "symmetric", "unknown")
+VARIANTS = ("official", "corrected", "symmetric", "unknown")
 UNKNOWN_VARIANT = "unknown"
 DEFAULT_BACKBONE = "dreamer"
 PRUNE_DIRS = {"replay", "checkpoints", "snapshots", "tensorboard", "tb", "wandb", "__pycache__"}
