@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .backbones import NonFiniteLossError  # noqa: F401  (raised by update; re-exported)
 from .behavior import ActorCritic
 from .methods import make_method
 from .nets import StreamNorm
@@ -28,10 +29,6 @@ from .precision import autocast, make_scaler, resolve_precision, use_channels_la
 from .world_model import WorldModel
 
 Tensor = torch.Tensor
-
-
-class NonFiniteLossError(RuntimeError):
-    """A loss of an update was NaN or inf; no optimiser stepped."""
 
 
 class Agent:
@@ -95,6 +92,15 @@ class Agent:
     @property
     def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
         return {**self.method.replay_spec, **getattr(self.behavior, "replay_spec", {})}
+
+    # ---- the sampler (dreamer_peac/backbones.py contract) -------------------------------------------
+    def ready(self, replay) -> bool:
+        return replay.ready(self.cfg.train.batch_length)
+
+    def batches(self, replay, start: int = 0, prefetch: int = 2):
+        """Windows of train.batch_size x train.batch_length steps (`start` is unused: every batch is
+        drawn the same way)."""
+        return replay.dataset(self.cfg.train.batch_size, self.cfg.train.batch_length, self.device, prefetch=prefetch)
 
     def _autocast(self):
         return autocast(self.device, self.precision)
