@@ -112,7 +112,7 @@ def method_sort_key(method: str) -> Tuple[int, int, str]:
 
 def arm_sort_key(arm: Tuple[str, str]) -> Tuple:
     """(method, variant): the backbone (the Dreamer first), the method's paper position in that backbone's
-    layout, then official, symmetric, unknown, others by name."""
+    layout, then official, corrected, symmetric, unknown, others by name."""
     method, variant = arm
     backbone = arm_backbone(arm)
     base = variant.split("/", 1)[1] if "/" in variant else variant
