@@ -107,7 +107,9 @@ def ddpg_walker_stand(args, root: Path, docs: Path) -> None:
     report("ddpg_walker_stand", verdict, sys.argv[1:], wall, table)
 
 
-def heldout_accuracy(snapshot: Path, episodes: int, seed: int) -> dict:
+def heldout_accuracy(snapshot: Path, episodes: int, seed: int, mode: str = "explore") -> dict:
+    """Accuracy and R_CE of the snapshot's q(e | h) on fresh episodes collected with the policy's `mode`
+    (explore: the pre-training data distribution; random: uniform actions, as in the seed frames)."""
     import numpy as np
     import torch
 
@@ -125,7 +127,7 @@ def heldout_accuracy(snapshot: Path, episodes: int, seed: int) -> dict:
             states, actions, state, first, done = [], [], None, True, False
             while not done:
                 batch = {kk: np.asarray(v)[None] for kk, v in obs.items()}
-                out, state = agent.policy(obs_to_torch(batch, np.array([first]), device), state, "explore")
+                out, state = agent.policy(obs_to_torch(batch, np.array([first]), device), state, mode)
                 a = out["action"][0].numpy()
                 states.append(obs["state"].copy())
                 actions.append(a.copy())
@@ -150,7 +152,7 @@ def peac_disc_states(args, root: Path, docs: Path) -> None:
     run = root / "peac_disc_states"
     wall = 0.0 if args.analyse else train_run("pretrain", words + ["seed=0"], run)
     rows = []
-    for f in snaps:
+    for f in sorted(set(snaps) | {args.frames}):   # the fixed snapshots and the run's final one
         path = run / "snapshots" / f"{f}.pt"
         if path.exists():
             rows.append(dict(frame=f, **heldout_accuracy(path, args.episodes, 0)))
@@ -160,6 +162,8 @@ def peac_disc_states(args, root: Path, docs: Path) -> None:
                                                [r["acc"] for r in rows], dict(color="C1"))],
              "accuracy of q(e | h) on fresh episodes", "PEAC on DDPG from states, walker_mass (5 masses)",
              (rows[0]["chance"], "chance 0.2"))
+    torch_seed_note = "(fresh episodes: env seeds never used in training; the policy's noise is unseeded)"
+    print(torch_seed_note)
     last = rows[-1] if rows else None
     ok = last is not None and last["acc"] >= 2 * last["chance"]
     verdict = (f"{'PASS' if ok else 'MISS'}: held-out accuracy " +
