@@ -6,6 +6,10 @@
         --precision fp32,auto --official /path/to/CEURL/DMC_image --rounds 3
     # where our time goes (torch.profiler, top ops of one full update by self CPU time)
     python benchmarks/update_throughput.py --preset paper --precision auto --profile 15
+    # how many aten ops one update dispatches outside compiled regions, eager and train.compile=true
+    python benchmarks/update_throughput.py --preset small --count-ops [--compile]
+    # train.compile=true against eager, interleaved (the first, untimed update of the compiled side compiles)
+    python benchmarks/update_throughput.py --preset paper --precision fp32 --compile-ab --rounds 3 --threads 1
 
 Measurements are INTERLEAVED: each round runs every side once (`--reps` timed updates each, the order
 rotated from round to round), so a machine that drifts (other jobs on shared cores) slows every side
@@ -58,14 +62,29 @@ def make_batch(B, T, A, N, obs, state_dim, device, reward=True):
     return {k: v.to(device) for k, v in b.items()}
 
 
+def cpu_model() -> str:
+    """The CPU as lscpu names it, its core count and its widest vector / matrix units."""
+    try:
+        info = open("/proc/cpuinfo").read()
+    except OSError:
+        import platform
+        return platform.processor() or "unknown CPU"
+    name = next((l.split(":", 1)[1].strip() for l in info.splitlines() if l.startswith("model name")), "unknown CPU")
+    flags = set(next((l.split(":", 1)[1].split() for l in info.splitlines() if l.startswith("flags")), []))
+    units = [u for u, f in (("AMX", "amx_tile"), ("AVX512-BF16", "avx512_bf16"), ("AVX-512", "avx512f"),
+                            ("AVX2", "avx2")) if f in flags][:2]
+    return f"{name}, {os.cpu_count()} cores{', ' + '/'.join(units) if units else ''}"
+
+
 def sync(device):
     if device.type == "cuda":
         torch.cuda.synchronize()
 
 
-def build_ours(args, precision: str, device) -> Agent:
+def build_ours(args, precision: str, device, compile_: bool = None) -> Agent:
+    compile_ = args.compile if compile_ is None else compile_
     over = [f"preset={args.preset}", f"method={args.method}", f"phase={args.phase}",
-            f"train.precision={precision}", f"model.obs={args.obs}", f"train.compile={args.compile}",
+            f"train.precision={precision}", f"model.obs={args.obs}", f"train.compile={compile_}",
             f"train.device={device.type}"]
     if args.phase == "finetune":
         over.append("snapshot=none")
@@ -156,6 +175,38 @@ def profile(agent: Agent, batch, top: int) -> None:
             print(f"{e.key:<20} {e.cpu_time_total / 1000:12.1f} {e.cpu_time_total / total:6.1%}  {PHASES[e.key]}")
 
 
+# profiler events that open a compiled region (dynamo frame, AOTAutograd forward/backward, inductor graph)
+COMPILED_MARKERS = ("Torch-Compiled Region", "CompiledFunction", "## Call CompiledFxGraph")
+
+
+def count_ops(agent: Agent, batch) -> Dict[str, object]:
+    """The top-level aten ops of one `agent.update(batch)` outside compiled regions (torch.profiler).
+
+    An op is counted when it is an `aten::` event with no `aten::` ancestor (aten::linear counts once, not
+    its addmm) and no compiled-region ancestor (COMPILED_MARKERS: inside, inductor's kernels and extern
+    calls run as one graph). Backward ops are counted likewise: the autograd engine runs them at top level.
+    Each is roughly one dispatch from Python or the autograd engine (and one kernel launch on a GPU).
+    -> {"outside": n, "regions": outermost compiled-region calls (forward and backward),
+        "by_op": {name: n} (largest first)}."""
+    from torch.profiler import ProfilerActivity, profile as tprofile
+    with tprofile(activities=[ProfilerActivity.CPU]) as prof:
+        agent.update(batch)
+    by_op: Dict[str, int] = {}
+    regions = 0
+    stack = [(e, False) for e in prof.events() if e.cpu_parent is None]
+    while stack:
+        e, inside = stack.pop()
+        aten = e.name.startswith("aten::")
+        marker = e.name.startswith(COMPILED_MARKERS)
+        if marker and not inside:
+            regions += 1
+        if aten and not inside:
+            by_op[e.name] = by_op.get(e.name, 0) + 1
+        stack.extend((c, inside or aten or marker) for c in e.cpu_children)
+    by_op = dict(sorted(by_op.items(), key=lambda kv: -kv[1]))
+    return {"outside": sum(by_op.values()), "regions": regions, "by_op": by_op}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="paper", choices=["paper", "small", "cpu"])
@@ -172,13 +223,19 @@ def main(argv=None):
     p.add_argument("--method", default="dreamer")
     p.add_argument("--phase", default="train", choices=["train", "pretrain", "finetune"])
     p.add_argument("--obs", default="pixels", choices=["pixels", "state"])
-    p.add_argument("--compile", action="store_true")
+    p.add_argument("--compile", action="store_true", help="train.compile=true for every side of ours")
+    p.add_argument("--compile-ab", action="store_true",
+                   help="also time each precision of ours with train.compile=true (side `ours[<prec>,compiled]`), "
+                        "interleaved with the eager side; the compile happens in the warm-up")
     p.add_argument("--nchw-batches", action="store_true",
                    help="also time ours[fp32] with NCHW training batches (CPU fp32 makes them channels_last): "
                         "an A/B of that layout")
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--profile", type=int, default=0, metavar="TOP",
                    help="instead of timing: profile one full update of the first precision, print TOP ops")
+    p.add_argument("--count-ops", action="store_true",
+                   help="instead of timing: count the top-level aten ops of one update outside compiled "
+                        "regions (count_ops), for the first precision, after --warmup updates")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -194,6 +251,19 @@ def main(argv=None):
     for prec in precisions:
         agent = build_ours(args, prec, device)
         label = f"ours[{prec}={agent.precision}]" if prec == "auto" else f"ours[{agent.precision}]"
+        if args.count_ops:
+            t = time.perf_counter()
+            for _ in range(max(args.warmup, 1)):      # the first update compiles (train.compile)
+                agent.update(batch)
+            warm_s = time.perf_counter() - t
+            c = count_ops(agent, batch)
+            top = ", ".join(f"{k.split('::')[1]} {v}" for k, v in list(c["by_op"].items())[:12])
+            print(f"{label} preset={args.preset} batch={args.batch}x{args.length} method={args.method} "
+                  f"phase={args.phase} compile={args.compile}: warm-up {warm_s:.1f} s")
+            print(f"top ops outside compiled regions: {top}")
+            print(f"compiled_region_calls={c['regions']}")
+            print(f"aten_ops_outside_compiled={c['outside']}")
+            return
         if args.profile:
             for _ in range(max(args.warmup, 1)):
                 agent.update(batch)
@@ -201,6 +271,9 @@ def main(argv=None):
             profile(agent, batch, args.profile)
             return
         sides[label] = (lambda a: (lambda: a.update(batch)))(agent)
+        if args.compile_ab and not args.compile:
+            twin = build_ours(args, prec, device, compile_=True)
+            sides[label[:-1] + ",compiled]"] = (lambda a: (lambda: a.update(batch)))(twin)
         if args.nchw_batches and agent.precision == "fp32" and agent.wm.channels_last and not agent.channels_last:
             twin = build_ours(args, prec, device)
             twin.wm.channels_last = False
@@ -210,8 +283,11 @@ def main(argv=None):
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
     for name, fn in sides.items():
+        t = time.perf_counter()
         for _ in range(args.warmup):
             fn()
+        print(f"warm-up {name}: {time.perf_counter() - t:.1f} s ({args.warmup} updates)", flush=True)
+    print(f"cpu: {cpu_model()}; torch {torch.__version__}")
     print(f"device={device} preset={args.preset} batch={args.batch}x{args.length} threads={torch.get_num_threads()} "
           f"method={args.method} phase={args.phase} rounds={args.rounds} reps={args.reps} (interleaved)")
     cpu: Dict[str, List[float]] = {}

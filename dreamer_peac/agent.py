@@ -26,7 +26,7 @@ from .behavior import ActorCritic
 from .methods import make_method
 from .nets import StreamNorm
 from .precision import autocast, make_scaler, resolve_precision, use_channels_last, use_channels_last_batches
-from .world_model import WorldModel
+from .world_model import WorldModel, compiler_problem
 
 Tensor = torch.Tensor
 
@@ -55,9 +55,11 @@ class Agent:
             wm.encoder.to(memory_format=torch.channels_last)
             wm.decoder.to(memory_format=torch.channels_last)
         wm.channels_last = use_channels_last_batches(self.device, self.precision) and wm.obs_key == "image"
-        if cfg.train.compile:
-            for mod in (wm.encoder, wm.decoder):
-                mod.compile()
+        if cfg.train.compile:     # encoder, decoder, RSSM observe loop, imagination (WorldModel.compile_update)
+            problem = compiler_problem(self.device.type)
+            if problem:
+                raise RuntimeError(f"train.compile=true: {problem}")
+            wm.compile_update(self.device)
         self.groups = self._param_groups()
         self.optims = {name: self._adam(params, lr) for name, (params, lr) in self.groups.items()}
         self.scaler = make_scaler(self.device, self.precision)

@@ -54,7 +54,13 @@ def imagine(wm, policy: Callable[[Tensor, int], Tuple[Tensor, Dict[str, Tensor]]
     policy(sg(feat_t) (N,F), t) -> (action (N,A) with gradient, {name: (N,) per-step stats such as entropy})
     start: stoch (N,S,C), deter (N,D), feat (N,F) (detached posterior states).
     -> feat (H+1,N,F), stoch, deter, action (H+1,N,A) (action[0] = 0), and each policy stat (H,N)
-       (stat[t] belongs to the actor at feat[t])."""
+       (stat[t] belongs to the actor at feat[t]).
+    Under train.compile, `wm.compiled_imagine` (WorldModel.compile_update) is torch.compile of this function:
+    the H-step rollout (RSSM prior and actor) runs as one graph, forward and backward, with static shapes;
+    without grad (nothing trains on it) the eager loop runs."""
+    compiled = None if torch.compiler.is_compiling() else getattr(wm, "compiled_imagine", None)
+    if compiled is not None and torch.is_grad_enabled():
+        return compiled(wm, policy, start, horizon)
     stoch, deter, feat = start["stoch"], start["deter"], start["feat"]
     feats, stochs, deters, actions, stats = [feat], [stoch], [deter], [], {}
     for t in range(horizon):

@@ -7,6 +7,7 @@ Pre-training builds no reward head at all: it structurally cannot use an env rew
 """
 from __future__ import annotations
 
+import functools
 from typing import Dict, List, Tuple
 
 import numpy as np
@@ -19,6 +20,51 @@ from .nets import (RSSM, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, Scala
 from .precision import CHANNELS_LAST_MIN_FRAMES
 
 Tensor = torch.Tensor
+
+
+# ---- train.compile -------------------------------------------------------------------------------
+def compile_options(device) -> Dict:
+    """torch.compile settings of the update's compiled regions (encoder, decoder, RSSM observe, imagine).
+
+    dynamic=False everywhere: the training shapes never change (B, T, H fixed by the config), and a static
+    graph is what CUDA graphs need; an acting or evaluation batch of another size is one more static
+    compile of the encoder, and recompilations stay bounded by torch._dynamo.config.recompile_limit
+    (8 per function by default; past it dynamo runs that function eagerly, with a warning).
+    CUDA: mode="reduce-overhead", i.e. inductor kernels replayed as CUDA graphs (cudagraph trees). The
+    update is thousands of small kernels (a 50-step RSSM loop and a 15-step rollout, tiny matmuls and
+    pointwise ops), so its GPU time is kernel-launch overhead; one graph replay per region removes it. The
+    parameters are static inputs (updated in place by Adam) and the shapes are static, as cudagraph trees
+    ask; they also ask that no region output outlive the next update (the agent's metrics are new tensors;
+    a method that stored a region's output itself would have to clone it). Not yet run on a GPU.
+    "max-autotune-no-cudagraphs" would only tune GEMM tiles at a long compile, and leave the launches.
+    CPU: inductor's default mode (C++/OpenMP kernels). reduce-overhead means nothing without CUDA, and
+    max-autotune would add GEMM-template benchmarking to an already long compile (docs/performance.md)."""
+    if torch.device(device).type == "cuda":
+        return dict(mode="reduce-overhead", dynamic=False)
+    return dict(dynamic=False)
+
+
+@functools.lru_cache(maxsize=None)
+def compiler_problem(device_type: str) -> str:
+    """'' where torch.compile works on this device type, else why not (once per process: a tiny probe).
+    On CPU inductor builds C++ kernels, so it needs a C++ compiler (torch._inductor.config.cpp.cxx,
+    g++ by default, or $CXX)."""
+    if device_type == "cpu":
+        from torch._inductor import cpp_builder
+        try:
+            cxx = cpp_builder.get_cpp_compiler()
+        except Exception as e:  # noqa: BLE001 (InvalidCxxCompiler and friends)
+            return (f"torch.compile on CPU needs a C++ compiler (inductor builds C++ kernels); none found "
+                    f"({type(e).__name__}: {e}). Install g++ (apt-get install g++) or set CXX, or use "
+                    f"train.compile=false")
+    else:
+        cxx = ""
+    try:
+        x = torch.ones(4, device=device_type)
+        torch.compile(lambda v: torch.tanh(v) * 2 + 1, dynamic=False)(x)
+    except Exception as e:  # noqa: BLE001
+        return f"torch.compile fails on {device_type}{f' (compiler {cxx})' if cxx else ''}: {type(e).__name__}: {e}"
+    return ""
 
 
 class WorldModel(nn.Module):
@@ -47,6 +93,20 @@ class WorldModel(nn.Module):
         self.reward = ScalarHead(self.feat_dim, m.head_layers, m.head_units) if cfg.phase != "pretrain" else None
         self.discount = ScalarHead(self.feat_dim, m.head_layers, m.head_units) if m.discount_head else None
         self.channels_last = False
+        self.compiled_imagine = None     # behavior.imagine compiled, under train.compile (compile_update)
+
+    def compile_update(self, device) -> None:
+        """train.compile: compile the encoder, the decoder, the RSSM observe loop and the imagination rollout
+        (behavior.imagine, which every behaviour calls) with `compile_options(device)`. Each is one graph
+        with its loop unrolled (T = batch_length posterior steps, H = horizon prior steps); gradients flow
+        through them as through the eager code. The acting path (RSSM obs_step, actor) stays eager but for
+        the encoder."""
+        from .behavior import imagine
+        opts = compile_options(device)
+        self.encoder.compile(**opts)
+        self.decoder.compile(**opts)
+        self.rssm.compiled_observe = torch.compile(self.rssm.observe, **opts)
+        self.compiled_imagine = torch.compile(imagine, **opts)
 
     # ---- observations ------------------------------------------------------------------------------
     def preprocess(self, obs: Tensor) -> Tensor:

@@ -6,6 +6,11 @@ State: deter (N, D) GRU state and stoch (N, S, C) one-hot sample. Feature = cat(
 The posterior's first layer Linear(D + E -> H) is stored as two parts (deter part, embed part) so the
 embed part is computed for all B*T steps in one matmul before the time loop; the prior head is applied
 to all deter states after the loop. Both are the same function as one Linear on the concatenation.
+
+Compiled (train.compile): `compiled_observe` holds torch.compile(self.observe) (set by
+WorldModel.compile_update). `observe` then runs as ONE graph with the T-step loop unrolled (static shapes),
+forward and backward, instead of ~40 small ops per step; outside training (no grad: analysis passes over
+batches of any size) the eager loop runs, so no new shape triggers a compile.
 """
 from __future__ import annotations
 
@@ -54,6 +59,7 @@ class RSSM(nn.Module):
         self.post_deter = nn.Linear(deter, hidden, bias=False)   # posterior layer 1, deter part
         self.post_embed = nn.Linear(embed_dim, hidden)           # posterior layer 1, embed part (+ bias)
         self.post_out = nn.Linear(hidden, self.stoch_dim)
+        self.compiled_observe = None   # torch.compile(self.observe) under train.compile (module docstring)
 
     # ---- helpers ----------------------------------------------------------------------------------
     def initial(self, n: int, device) -> Dict[str, Tensor]:
@@ -100,6 +106,8 @@ class RSSM(nn.Module):
         """Posterior over a batch of sequences.
         embed (B,T,E), action (B,T,A) (action[:, t] led to obs t), is_first (B,T) bool.
         -> deter (B,T,D), stoch (B,T,S,C), post_logits (B,T,S,C), prior_logits (B,T,S,C)."""
+        if not torch.compiler.is_compiling() and self.compiled_observe is not None and torch.is_grad_enabled():
+            return self.compiled_observe(embed, action, is_first, state)
         B, T = embed.shape[:2]
         if state is None:
             state = self.initial(B, embed.device)
