@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .backbones import NonFiniteLossError  # noqa: F401  (raised by update; re-exported)
+from .backbones import NonFiniteLossError, copy_modules, load_optimisers  # NonFiniteLossError re-exported
 from .behavior import ActorCritic
 from .methods import make_method
 from .nets import StreamNorm
@@ -226,10 +226,7 @@ class Agent:
 
     def load_state_dict(self, sd: Dict[str, Any]) -> None:
         self.nets.load_state_dict(sd["nets"])
-        if set(sd["optims"]) != set(self.optims):
-            raise KeyError(f"optimiser groups differ: checkpoint {sorted(sd['optims'])}, agent {sorted(self.optims)}")
-        for k, o in self.optims.items():
-            o.load_state_dict(sd["optims"][k])
+        load_optimisers(self.optims, sd["optims"])
         if self.scaler.is_enabled() and not sd["scaler"]:
             # written without a scaler (bf16 / fp32) and resumed in fp16: start one, as a new fp16 run does
             warnings.warn(f"the checkpoint holds no gradient scaler (it was not written in fp16); this fp16 run "
@@ -242,16 +239,7 @@ class Agent:
         """Copy the method's transfer modules from a pre-training snapshot (an `Agent.state_dict()`,
         or a dict holding one under "agent"). The rest (critic, reward head, optimisers) stays fresh.
         -> the copied module names, e.g. ["wm.encoder", "wm.rssm", "wm.decoder", "method.disc", "behavior.actor"]."""
-        sd = snapshot_state.get("agent", snapshot_state)
-        nets = sd["nets"] if "nets" in sd else sd
-        copied = []
-        for name in self.method.transfer_modules():
-            prefix = name + "."
-            part = {k[len(prefix):]: v for k, v in nets.items() if k.startswith(prefix)}
-            if not part:
-                raise KeyError(f"snapshot has no module {name!r} (method {self.method.name!r})")
-            self.nets.get_submodule(name).load_state_dict(part, strict=True)
-            copied.append(name)
+        copied = copy_modules(self.nets, snapshot_state, self.method.transfer_modules(), self.method.name)
         if hasattr(self.behavior, "slow_critic"):
             self.behavior.before_update(0)
         return copied

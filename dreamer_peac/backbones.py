@@ -37,6 +37,28 @@ class NonFiniteLossError(RuntimeError):
     """A loss of an update was NaN or inf."""
 
 
+def copy_modules(nets, snapshot_state: dict, names: List[str], method: str) -> List[str]:
+    """The fine-tuning hand-over of every backbone: load each named submodule of `nets` (an nn.ModuleDict)
+    strictly from a snapshot (an agent's state_dict, or a dict holding one under "agent"). -> `names`."""
+    sd = snapshot_state.get("agent", snapshot_state)
+    params = sd["nets"] if "nets" in sd else sd
+    for name in names:
+        prefix = name + "."
+        part = {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+        if not part:
+            raise KeyError(f"snapshot has no module {name!r} (method {method!r})")
+        nets.get_submodule(name).load_state_dict(part, strict=True)
+    return list(names)
+
+
+def load_optimisers(optims: dict, states: dict) -> None:
+    """Load {group: optimiser state} into {group: optimiser}; the groups must be the same."""
+    if set(states) != set(optims):
+        raise KeyError(f"optimiser groups differ: checkpoint {sorted(states)}, agent {sorted(optims)}")
+    for k, o in optims.items():
+        o.load_state_dict(states[k])
+
+
 def state_methods() -> Dict[str, type]:
     """The methods of the ddpg backbone: name -> class, every `StateMethod` subclass in dreamer_peac/methods/
     that sets its own `name` (a method file registers its DDPG adapter by defining it; base classes that

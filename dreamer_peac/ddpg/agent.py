@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..backbones import NonFiniteLossError
+from ..backbones import NonFiniteLossError, copy_modules, load_optimisers
 from .method import StateMethod
 from .nets import Actor, Critic, noisy_action
 
@@ -222,10 +222,7 @@ class DDPGAgent:
 
     def load_state_dict(self, sd: Dict[str, Any]) -> None:
         self.nets.load_state_dict(sd["nets"])
-        if set(sd["optims"]) != set(self.optims):
-            raise KeyError(f"optimiser groups differ: checkpoint {sorted(sd['optims'])}, agent {sorted(self.optims)}")
-        for k, o in self.optims.items():
-            o.load_state_dict(sd["optims"][k])
+        load_optimisers(self.optims, sd["optims"])
         self.updates = int(sd["updates"])
         self._loads += 1
 
@@ -234,16 +231,7 @@ class DDPGAgent:
         snapshot. The Q heads, the critic target (not re-synced: it keeps its own fresh weights and meets
         the copied trunk only through the Polyak updates, CEURL ddpg.py:176-178 vs 199-204), the
         optimisers and every method module stay fresh. -> the copied module names."""
-        sd = snapshot_state.get("agent", snapshot_state)
-        nets = sd["nets"] if "nets" in sd else sd
-        copied = []
-        for name in self.method.transfer_modules():
-            prefix = name + "."
-            part = {k[len(prefix):]: v for k, v in nets.items() if k.startswith(prefix)}
-            if not part:
-                raise KeyError(f"snapshot has no module {name!r} (method {self.method.name!r})")
-            self.nets.get_submodule(name).load_state_dict(part, strict=True)
-            copied.append(name)
+        copied = copy_modules(self.nets, snapshot_state, self.method.transfer_modules(), self.method.name)
         self._loads += 1
         return copied
 
