@@ -45,18 +45,23 @@ from typing import Dict, Optional, Sequence, Tuple
 import torch
 
 Tensor = torch.Tensor
-_NAMES = ("utils", "agent", "agent.ddpg", "agent.peac")
+def _ours(name: str) -> bool:
+    return name in ("utils", "agent") or name.startswith("agent.")
 
 
-def load_official(path: str) -> types.SimpleNamespace:
-    """Import the official `utils`, `agent.ddpg` and `agent.peac` from `path` (a CEURL DMC_state/ folder)."""
+def load_official(path: str, modules: Sequence[str] = ("agent.ddpg", "agent.peac")) -> types.SimpleNamespace:
+    """Import the official `utils` and `modules` (default agent.ddpg and agent.peac; e.g. agent.icm,
+    agent.diayn_context) from `path` (a CEURL DMC_state/ folder). The top-level names `utils` and `agent`
+    are in sys.modules only while the files import. -> namespace with root, utils, mods {name: module} and
+    each module under its last name (ns.ddpg, ns.peac, ns.icm, ...)."""
     root = Path(path).expanduser().resolve()
-    if not ((root / "agent" / "ddpg.py").exists() and (root / "agent" / "peac.py").exists()
-            and (root / "utils.py").exists()):
-        raise SystemExit(f"--official {path}: no agent/ddpg.py, agent/peac.py and utils.py there. Point it at "
-                         "the DMC_state/ folder of a CEURL checkout (git clone https://github.com/thu-ml/CEURL).")
-    saved = {n: sys.modules.pop(n) for n in list(sys.modules)
-             if n in _NAMES or n.startswith("agent.")}
+    files = [root / "utils.py"] + [root / (m.replace(".", "/") + ".py") for m in modules]
+    missing = [str(f) for f in files if not f.exists()]
+    if missing:
+        raise SystemExit(f"--official {path}: missing {missing}. Point it at the DMC_state/ folder of a CEURL "
+                         "checkout (git clone https://github.com/thu-ml/CEURL); the context ablations live in "
+                         "one exported at commit 73a970f (git archive 73a970f DMC_state | tar -x -C DIR).")
+    saved = {n: sys.modules.pop(n) for n in list(sys.modules) if _ours(n)}
     placeholder = False
     try:
         importlib.import_module("hydra")
@@ -66,16 +71,17 @@ def load_official(path: str) -> types.SimpleNamespace:
     sys.path.insert(0, str(root))
     try:
         importlib.invalidate_caches()
-        ns = types.SimpleNamespace(root=root)
+        ns = types.SimpleNamespace(root=root, mods={})
         ns.utils = importlib.import_module("utils")
-        ns.ddpg = importlib.import_module("agent.ddpg")
-        ns.peac = importlib.import_module("agent.peac")
-        for mod in (ns.utils, ns.ddpg, ns.peac):
+        for m in modules:
+            ns.mods[m] = importlib.import_module(m)
+            setattr(ns, m.rsplit(".", 1)[-1], ns.mods[m])
+        for mod in (ns.utils, *ns.mods.values()):
             if not str(mod.__file__).startswith(str(root)):
                 raise RuntimeError(f"{mod.__name__} came from {mod.__file__}, not from {root}")
     finally:
         sys.path.remove(str(root))
-        for n in [n for n in sys.modules if n in _NAMES or n.startswith("agent.")]:
+        for n in [n for n in sys.modules if _ours(n)]:
             sys.modules.pop(n)
         sys.modules.update(saved)
         if placeholder:

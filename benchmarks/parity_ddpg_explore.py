@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import io
 import platform
 import sys
@@ -88,31 +87,9 @@ def base_of(method: str) -> str:
 # Loading the official baseline modules beside official_state's utils / agent.ddpg
 # ---------------------------------------------------------------------------------------------------
 def load_agents(path: str, names: Sequence[str]) -> types.SimpleNamespace:
-    """official_state.load_official(path), plus agent/<name>.py for each name, imported against that same
-    `utils` and `agent.ddpg` with the top-level names in sys.modules only while they import."""
-    off = O.load_official(path)
-    keys = ("utils", "agent", "hydra")
-    saved = {n: sys.modules.pop(n) for n in list(sys.modules) if n in keys or n.startswith("agent.")}
-    pkg = types.ModuleType("agent")
-    pkg.__path__ = [str(off.root / "agent")]
-    sys.modules.update({"utils": off.utils, "agent": pkg, "agent.ddpg": off.ddpg,
-                        "hydra": saved.get("hydra") or types.ModuleType("hydra")})
-    try:
-        for name in names:
-            file = off.root / "agent" / f"{name}.py"
-            if not file.exists():
-                raise SystemExit(f"{path}: no agent/{name}.py (lbs_context lives in commit 73a970f: "
-                                 f"git --git-dir=<CEURL>/.git archive 73a970f DMC_state | tar -x -C DIR)")
-            spec = importlib.util.spec_from_file_location(f"agent.{name}", file)
-            mod = importlib.util.module_from_spec(spec)
-            sys.modules[spec.name] = mod
-            spec.loader.exec_module(mod)
-            setattr(off, name, mod)
-    finally:
-        for n in [n for n in sys.modules if n in keys or n.startswith("agent.")]:
-            sys.modules.pop(n)
-        sys.modules.update(saved)
-    return off
+    """official_state.load_official(path) (utils, agent.ddpg, agent.peac) plus agent/<name>.py for each name,
+    each under its name (off.icm, off.lbs_context, ...)."""
+    return O.load_official(path, ["agent.ddpg", "agent.peac", *(f"agent.{n}" for n in names)])
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import io
 import math
 import platform
@@ -95,43 +94,12 @@ def split(case: str) -> Tuple[str, bool]:
 
 
 # ---------------------------------------------------------------------------------------------------
-# Loading the official agents (the import isolation of official_state.load_official, for more modules)
+# Loading the official agents
 # ---------------------------------------------------------------------------------------------------
 def load_official(path: str, modules: Sequence[str]) -> types.SimpleNamespace:
-    """Import `utils`, `agent.ddpg` and `modules` (e.g. agent.diayn) from a CEURL DMC_state/ folder; the
-    top-level names `utils` and `agent` are in sys.modules only while the files import."""
-    root = Path(path).expanduser().resolve()
-    files = [root / "utils.py", root / "agent" / "ddpg.py"] + [root / (m.replace(".", "/") + ".py") for m in modules]
-    missing = [str(f) for f in files if not f.exists()]
-    if missing:
-        raise SystemExit(f"{path}: missing {missing}. Point it at the DMC_state/ folder of a CEURL checkout "
-                         f"(DIAYN-Context: one exported at commit 73a970f).")
-    saved = {n: sys.modules.pop(n) for n in list(sys.modules) if n in ("utils", "agent") or n.startswith("agent.")}
-    placeholder = False
-    try:
-        importlib.import_module("hydra")
-    except ImportError:
-        sys.modules["hydra"] = types.ModuleType("hydra")   # imported, never used, by agent/*.py
-        placeholder = True
-    sys.path.insert(0, str(root))
-    try:
-        importlib.invalidate_caches()
-        ns = types.SimpleNamespace(root=root, mods={})
-        ns.utils = importlib.import_module("utils")
-        ns.ddpg = importlib.import_module("agent.ddpg")
-        for m in modules:
-            ns.mods[m] = importlib.import_module(m)
-        for mod in [ns.utils, ns.ddpg, *ns.mods.values()]:
-            if not str(mod.__file__).startswith(str(root)):
-                raise RuntimeError(f"{mod.__name__} came from {mod.__file__}, not from {root}")
-    finally:
-        sys.path.remove(str(root))
-        for n in [n for n in sys.modules if n in ("utils", "agent") or n.startswith("agent.")]:
-            sys.modules.pop(n)
-        sys.modules.update(saved)
-        if placeholder:
-            sys.modules.pop("hydra", None)
-    return ns
+    """`utils`, `agent.ddpg` and `modules` (e.g. agent.diayn) from a CEURL DMC_state/ folder
+    (official_state.load_official)."""
+    return O.load_official(path, ["agent.ddpg", *modules])
 
 
 def build_official(off, method: str, finetune: bool, s: P.Sizes):
