@@ -3,7 +3,10 @@ method runs on which backbone.
 
     backbone  agent                          learns from         methods
     dreamer   agent.Agent (DreamerV2)        64x64 pixels        methods.METHODS (PEAC, LBS, DIAYN, ...)
-    ddpg      ddpg.agent.DDPGAgent           the state vector    STATE_METHODS below (PEAC, DDPG)
+    ddpg      ddpg.agent.DDPGAgent           the state vector    state_methods() below (PEAC, ten baselines, DDPG)
+    drq       drq.agent.DrQAgent             3 stacked 84x84     drq_methods() below (PEAC, ICM, RND, LBS, DrQ)
+              (a DDPGAgent: the model-free   frames
+              family's replay sampler, method contract, checkpoint and hand-over)
 
 The contract (what trainer.py, evaluate.py, checkpoint.py and the analysis commands call; nothing else):
 
@@ -16,7 +19,7 @@ The contract (what trainer.py, evaluate.py, checkpoint.py and the analysis comma
     agent.batches(replay, start, prefetch)
                                       an iterator of batches for updates start, start+1, ... (the
                                       backbone's sampler: windows for the Dreamer, n-step transitions
-                                      for DDPG)
+                                      for DDPG and DrQ, with stacked frames for DrQ)
     agent.update(batch)               one update -> metrics {name: tensor}; raises NonFiniteLossError
     agent.load_pretrained(snapshot)   the fine-tuning hand-over -> names of the copied modules
     agent.state_dict() / load_state_dict(sd)
@@ -30,7 +33,7 @@ from __future__ import annotations
 
 from typing import Dict, List
 
-BACKBONES = ("dreamer", "ddpg")
+BACKBONES = ("dreamer", "ddpg", "drq")
 
 
 class NonFiniteLossError(RuntimeError):
@@ -77,6 +80,16 @@ def state_methods() -> Dict[str, type]:
     return out
 
 
+def drq_methods() -> Dict[str, type]:
+    """The methods of the drq backbone: plain DrQ (the `StateMethod` base, named after the backbone) and the
+    `StateMethod` adapters that list "drq" in their `backbones` (they read encoder features as their obs)."""
+    from .ddpg.method import StateMethod
+
+    out = {"drq": StateMethod}
+    out.update({n: c for n, c in state_methods().items() if "drq" in vars(c).get("backbones", ())})
+    return out
+
+
 def methods_of(backbone: str) -> Dict[str, type]:
     if backbone == "dreamer":
         from .methods import METHODS
@@ -84,6 +97,8 @@ def methods_of(backbone: str) -> Dict[str, type]:
         return dict(METHODS)
     if backbone == "ddpg":
         return state_methods()
+    if backbone == "drq":
+        return drq_methods()
     raise ValueError(f"unknown backbone {backbone!r}; choices: {list(BACKBONES)}")
 
 
@@ -104,7 +119,8 @@ def check_method(backbone: str, method: str) -> None:
 
 
 def make_method(cfg, obs_dim: int, act_dim: int, num_embodiments: int):
-    """The ddpg backbone's method object (the Dreamer's: methods.make_method)."""
+    """The ddpg / drq backbone's method object (the Dreamer's: methods.make_method); obs_dim is the state
+    size on DDPG and the encoder's feature size on DrQ."""
     check_method(cfg.backbone, cfg.method.name)
     return methods_of(cfg.backbone)[cfg.method.name](cfg, obs_dim, act_dim, num_embodiments)
 
@@ -115,6 +131,10 @@ def make_agent(cfg, obs_spec, act_dim: int, num_embodiments: int, device):
         from .ddpg.agent import DDPGAgent
 
         return DDPGAgent(cfg, obs_spec, act_dim, num_embodiments, device)
+    if cfg.backbone == "drq":
+        from .drq.agent import DrQAgent
+
+        return DrQAgent(cfg, obs_spec, act_dim, num_embodiments, device)
     from .agent import Agent
 
     return Agent(cfg, obs_spec, act_dim, num_embodiments, device)

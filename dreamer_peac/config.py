@@ -222,6 +222,9 @@ class EnvConfig:
 class TrainConfig:
     frames: int = 2_000_010          # env frames (agent steps x action repeat)
     seed_frames: int = 4000          # frames before learning starts (no updates)
+    random_frames: int = 0           # frames at the start of a run acting uniformly in [-1, 1] whatever
+                                     # seed_actions says (DrQ: 2000, RL-ViGen drq_config.yaml:48 num_expl_steps,
+                                     # drq.py:247-248); 0 = none
     seed_actions: str = "auto"       # actions during the seed frames: "random" (uniform in [-1, 1]) or
                                      # "policy"; auto = the agent's own policy outside pre-training (official
                                      # dreamer_finetune.py: agent.act throughout, the pre-trained agent when
@@ -270,6 +273,24 @@ class DDPGConfig:
 
 
 @dataclass
+class DrQConfig:
+    """DrQ from pixels (backbone=drq; RL-ViGen algos/drq.py, cfgs/drq_config.yaml; robosuite-drq-facts.md
+    section 1). The settings it shares with DDPG (width, lr, tau, n-step, discount, shards, PEAC history and
+    GRU width, the critic hand-over) are the model-free family's `ddpg.*` keys; configs/drq/backbone.yaml
+    sets them to the DrQ values."""
+    feature_dim: int = 50            # the critic trunk's Linear -> LayerNorm -> tanh width (drq.py:163-164)
+    frame_stack: int = 3             # frames concatenated along channels (drq_config.yaml:8)
+    pad: int = 4                     # random-shift augmentation: replicate pad, then a random crop (drq.py:224)
+    conv_channels: int = 32          # 4 conv layers 3x3, strides 2,1,1,1, no padding (drq.py:55-59)
+    actor_layers: int = 2            # hidden layers of the actor MLP (hidden_depth, drq_config.yaml:55)
+    critic_layers: int = 2           # hidden layers of each Q head (drq.py:166-174)
+    init_temperature: float = 0.1    # alpha at the start (drq_config.yaml:53)
+    log_std_min: float = -10.0       # log_std_bounds (drq_config.yaml:54)
+    log_std_max: float = 2.0
+    target_entropy: float = 0.0      # 0 = -|A| (drq.py:214)
+
+
+@dataclass
 class LoggerConfig:
     tensorboard: bool = True
     wandb: bool = False
@@ -293,7 +314,8 @@ class ProtocolConfig:
 @dataclass
 class Config:
     phase: str = "train"             # train (extrinsic reward) | pretrain (reward-free) | finetune
-    backbone: str = "dreamer"        # dreamer (DreamerV2 from pixels) | ddpg (state-based DDPG); see
+    backbone: str = "dreamer"        # dreamer (DreamerV2 from pixels) | ddpg (state-based DDPG) | drq (DrQ
+                                     # from stacked pixels, the paper's Robosuite backbone); see
                                      # dreamer_peac/backbones.py
     preset: str = "paper"            # model size preset: paper | small
     run_dir: str = ""                # default: runs/<phase>-<method>-<suite>-<task>-s<seed>
@@ -306,6 +328,7 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    drq: DrQConfig = field(default_factory=DrQConfig)
 
 
 # Keys that change the shape of a model or the meaning of the stored data. On resume they may not
@@ -316,7 +339,8 @@ SHAPE_KEYS = (
     "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant",
     "method.baseline_units", "method.rnd_rep_dim", "method.p2e_models", "method.choreo_code_dim",
     "env.suite", "env.image_size", "env.obs_state", "phase", "backbone", "ddpg.hidden", "ddpg.history",
-    "ddpg.context_hidden", "ddpg.nstep",
+    "ddpg.context_hidden", "ddpg.nstep", "drq.feature_dim", "drq.frame_stack", "drq.conv_channels",
+    "drq.actor_layers", "drq.critic_layers",
 )
 
 
@@ -365,8 +389,8 @@ def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Co
     preset = kv.pop("preset", None)
     method = kv.pop("method", None) or kv.get("method.name")
     backbone = kv.get("backbone") or (base.backbone if base is not None else "dreamer")
-    if backbone not in ("dreamer", "ddpg"):
-        raise ConfigError(f"backbone={backbone!r} is not one of ['dreamer', 'ddpg']")
+    if backbone not in ("dreamer", "ddpg", "drq"):
+        raise ConfigError(f"backbone={backbone!r} is not one of ['dreamer', 'ddpg', 'drq']")
     # a backbone other than the Dreamer keeps its presets under configs/<backbone>/: backbone.yaml (its
     # schedule), preset/<name>.yaml (sizes), method/<name>.yaml (a method's settings on that backbone)
     sub = "" if backbone == "dreamer" else f"{backbone}/"
@@ -411,7 +435,7 @@ def validate(cfg: Config) -> None:
         "method.cic_knn_norm": ("var", "mean"),
         "ddpg.skill_record": ("official", "acted"),
         "protocol.variant": ("official", "symmetric", "corrected"),
-        "backbone": ("dreamer", "ddpg"),
+        "backbone": ("dreamer", "ddpg", "drq"),
     }
     for key, allowed in choices.items():
         value = get_key(cfg, key)
@@ -430,6 +454,22 @@ def validate(cfg: Config) -> None:
                 raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
         if get_key(cfg, "ddpg.history") < 0:
             raise ConfigError(f"ddpg.history must be >= 0, got {cfg.ddpg.history}")
+    if cfg.backbone == "drq":
+        if cfg.model.obs != "pixels":
+            raise ConfigError("backbone=drq learns from pixels: model.obs must be 'pixels'")
+        for key in ("ddpg.hidden", "ddpg.nstep", "ddpg.shards", "drq.feature_dim", "drq.frame_stack",
+                    "drq.conv_channels", "drq.init_temperature"):
+            if get_key(cfg, key) <= 0:
+                raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
+        if cfg.drq.pad < 0 or cfg.ddpg.history < 0:
+            raise ConfigError("drq.pad and ddpg.history must be >= 0")
+        if not cfg.drq.log_std_min < cfg.drq.log_std_max:
+            raise ConfigError(f"drq.log_std_min ({cfg.drq.log_std_min}) must be below drq.log_std_max "
+                              f"({cfg.drq.log_std_max})")
+        if cfg.env.image_size < 16:
+            raise ConfigError(f"backbone=drq needs env.image_size >= 16 (the paper's 84), got {cfg.env.image_size}")
+    if get_key(cfg, "train.random_frames") < 0:
+        raise ConfigError(f"train.random_frames must be >= 0, got {cfg.train.random_frames}")
     if cfg.phase == "finetune" and not cfg.snapshot:
         raise ConfigError("phase=finetune needs snapshot=PATH (a pre-training snapshot)")
 

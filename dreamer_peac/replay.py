@@ -366,7 +366,7 @@ class Replay:
             return all(len(self._shard_windows(history + nstep + 1, shards, k)[0]) for k in range(shards))
 
     def sample_nstep(self, batch: int, nstep: int, discount: float, history: int = 0, obs_key: str = "state",
-                     shards: int = 1, shard: int = 0, extra_keys=()) -> Dict[str, np.ndarray]:
+                     shards: int = 1, shard: int = 0, extra_keys=(), frame_stack: int = 1) -> Dict[str, np.ndarray]:
         """`batch` n-step transitions from the episodes of one shard (seq % shards == shard), uniform over
         the windows of H + n + 1 steps inside them (H = `history`). With window w = steps j .. j+H+n of
         one episode (the step arrays hold the action that LED to each obs):
@@ -376,7 +376,14 @@ class Replay:
             embodiment_id = w[H+1], extra keys (a skill) at w[H],
             his_obs = w[0 .. H-1] obs, his_action = w[1 .. H] action (history > 0).
         With episodes of one length this is the official sampler: a uniform episode, then a uniform
-        index, obs indices H .. len-1-n (CEURL DMC_state replay_buffer.py:151-181)."""
+        index, obs indices H .. len-1-n (CEURL DMC_state replay_buffer.py:151-181).
+        frame_stack = k > 1 (DrQ from pixels): every obs (obs, next_obs, his_obs) is the concatenation along
+        channels of the frames at t-k+1 .. t, oldest first, each index clamped to the episode's first step
+        (so an episode starts with its reset frame repeated k times, RL-ViGen robo_wrapper.py:62-113);
+        the store keeps single frames, k times less than storing stacks."""
+        k = int(frame_stack)
+        if k < 1:
+            raise ValueError(f"frame_stack must be >= 1, got {frame_stack}")
         L = history + nstep + 1
         H = history
         with self._lock:
@@ -390,7 +397,7 @@ class Replay:
             ep = np.searchsorted(cum, r, side="right")
             first = starts[ep] + r - (cum[ep] - counts[ep])                       # (B,) window starts
             arr = self._arrays
-            obs = arr[obs_key]
+            obs = arr[obs_key] if k == 1 else _Stacked(arr[obs_key], starts[ep], k)
             out = {"obs": np.asarray(obs[first + H]), "next_obs": np.asarray(obs[first + H + nstep]),
                    "action": np.asarray(arr["action"][first + H + 1]),
                    "embodiment_id": np.asarray(arr["embodiment_id"][first + H + 1])}
@@ -412,11 +419,12 @@ class Replay:
         return out
 
     def nstep_dataset(self, batch: int, nstep: int, discount: float, history: int = 0, obs_key: str = "state",
-                      shards: int = 1, extra_keys=(), start: int = 0, device="cpu", prefetch: int = 2) -> "Prefetcher":
+                      shards: int = 1, extra_keys=(), start: int = 0, device="cpu", prefetch: int = 2,
+                      frame_stack: int = 1) -> "Prefetcher":
         """Batches of `sample_nstep` for updates start, start+1, ...: batch i comes from shard (start + i) %
         shards, so a resumed run goes on with the shard the stopped one would have used."""
         return self.stream(lambda i: self.sample_nstep(batch, nstep, discount, history, obs_key, shards,
-                                                       (start + i) % shards, extra_keys),
+                                                       (start + i) % shards, extra_keys, frame_stack),
                            lambda: self.nstep_ready(nstep, history, shards), device=device, prefetch=prefetch)
 
     def stream(self, sample, ready, device="cpu", prefetch: int = 2) -> "Prefetcher":
@@ -503,6 +511,22 @@ class Replay:
 # ----------------------------------------------------------------------------------------------
 # Background sampling
 # ----------------------------------------------------------------------------------------------
+class _Stacked:
+    """obs[idx] with frame stacking: idx (B,) or (B,H) absolute step indices of rows whose episodes start at
+    `episode_start` (B,) -> (..., k*C, H, W), the frames t-k+1 .. t (oldest first) clamped to the start."""
+
+    def __init__(self, frames: np.ndarray, episode_start: np.ndarray, k: int):
+        self.frames, self.start, self.k = frames, episode_start, k
+
+    def __getitem__(self, idx: np.ndarray) -> np.ndarray:
+        idx = np.asarray(idx)
+        start = self.start.reshape(self.start.shape + (1,) * (idx.ndim - 1))
+        back = np.arange(self.k - 1, -1, -1)                                   # k-1 .. 0
+        rows = np.maximum(idx[..., None] - back, start[..., None])            # (..., k)
+        out = np.asarray(self.frames[rows])                                    # (..., k, C, H, W)
+        return out.reshape(out.shape[:idx.ndim] + (-1,) + out.shape[idx.ndim + 2:])
+
+
 class Prefetcher(Iterator):
     """Iterator of torch batches filled by a daemon thread (numpy sampling, torch.from_numpy, pinned
     memory on CUDA). The host-to-device copy is issued non-blocking on the consumer's thread so it

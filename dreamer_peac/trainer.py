@@ -270,7 +270,8 @@ class Run:
             self.replay.add({k: rec[k] for k in self.spec}, worker=slot)
 
     def act(self) -> None:
-        mode = self.seed_mode if self.counters.frames < self.cfg.train.seed_frames else "explore"
+        t, frames = self.cfg.train, self.counters.frames
+        mode = "random" if frames < t.random_frames else self.seed_mode if frames < t.seed_frames else "explore"
         self._add(self.collector.act(lambda o, s: self.agent.policy(o, s, mode)))
         self.counters.frames += self.step_frames
 

@@ -63,6 +63,8 @@ class StateMethod(nn.Module):
     reference = "Lillicrap et al. 2016, Continuous control with deep reinforcement learning"
     pretrains = False
     train_in_finetune = False
+    backbones = ("ddpg",)     # the model-free backbones the adapter runs on ("drq": it reads encoder features)
+    encoder_grad = False      # on DrQ: whether the method's losses also train the pixel encoder
 
     def __init__(self, cfg, obs_dim: int, act_dim: int, num_embodiments: int):
         super().__init__()

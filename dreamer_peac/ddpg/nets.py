@@ -57,16 +57,27 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, out: int = 1):
+    """The double-Q critic of the model-free family. DDPG (feature=0): the trunk reads cat(obs, action) ->
+    W and each head has `layers` = 1 hidden layer. DrQ (feature=F > 0, RL-ViGen drq.py:159-184): the trunk
+    reads the obs alone -> F, each head reads cat(trunk, action) through `layers` = 2 hidden layers."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, out: int = 1, feature: int = 0, layers: int = 1):
         super().__init__()
-        self.trunk = trunk(obs_dim + act_dim, hidden)
-        self.q1 = mlp(hidden, hidden, out, layers=1)
-        self.q2 = mlp(hidden, hidden, out, layers=1)
+        self.action_in_trunk = feature <= 0
+        if self.action_in_trunk:
+            self.trunk, head_in = trunk(obs_dim + act_dim, hidden), hidden
+        else:
+            self.trunk, head_in = trunk(obs_dim, feature), feature + act_dim
+        self.q1 = mlp(head_in, hidden, out, layers=layers)
+        self.q2 = mlp(head_in, hidden, out, layers=layers)
         orthogonal_init(self)
 
     def forward(self, obs: Tensor, action: Tensor) -> Tuple[Tensor, Tensor]:
         """obs (B,D), action (B,A) -> (Q1, Q2), each (B,out)."""
-        h = self.trunk(torch.cat([obs, action], -1))
+        if self.action_in_trunk:
+            h = self.trunk(torch.cat([obs, action], -1))
+        else:
+            h = torch.cat([self.trunk(obs), action], -1)
         return self.q1(h), self.q2(h)
 
 

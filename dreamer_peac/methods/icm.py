@@ -119,6 +119,8 @@ class ICMState(ExplorationState):
     """ICM on the DDPG backbone (module doc)."""
 
     name = "icm"
+    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
+    encoder_grad = True           # on DrQ its loss trains the encoder too (URLB pixel ICM steps encoder_opt)
     paper_name = "ICM"
     reference = ICM.reference
     summary = "forward-model error log(1 + ||f(s, a) - s'||); the inverse model trains beside it"

@@ -123,6 +123,7 @@ class LBSState(ExplorationState):
     """LBS on the DDPG backbone (module doc)."""
 
     name = "lbs"
+    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     paper_name = "LBS"
     reference = "Mazzaglia et al. 2022, Curiosity-Driven Exploration via Latent Bayesian Surprise"
     summary = "predicted KL(posterior || prior) of a latent model on states"

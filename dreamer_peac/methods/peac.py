@@ -139,6 +139,7 @@ class PEACState(StateMethod):
     """PEAC on the DDPG backbone (see the module docstring)."""
 
     name = "peac"
+    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     paper_name = "PEAC"
     group = "PEAC"
     summary = "cross-embodiment reward R_CE from a history model"

@@ -146,6 +146,7 @@ class RNDState(ExplorationState):
     """RND on the DDPG backbone (module doc)."""
 
     name = "rnd"
+    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     paper_name = "RND"
     reference = RND.reference
     summary = "prediction error of a frozen random network on batch-normalised states"
