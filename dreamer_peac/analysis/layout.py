@@ -28,7 +28,9 @@ Runs of another backbone carry it in the variant (`ddpg/official`, runs.variant_
 backbone's layout, after the Dreamer's rows. The state-based DDPG rows are the paper's state tables
 (`table_dmc_state`, `table_dmc_state_eval`, `table_dmc_state_rliable`): ICM, RND, Disagreement, ProtoRL,
 LBS, DIAYN, SMM, APS, CIC, BeCL, PEAC; the context ablations (`table_app_abla_context_state`) form their
-own group below them, and plain DDPG (no pre-training) comes last.
+own group below them, and plain DDPG (no pre-training) comes last. The DrQ rows (pixels; the paper's
+Robosuite backbone) are the paper's Robosuite tables (`table_app_robosuite`, `table_robosuite_isaacgym`):
+ICM, RND, LBS, PEAC, and plain DrQ (no pre-training) last; robosuite_table.py writes their per-arm table.
 """
 from __future__ import annotations
 
@@ -48,8 +50,8 @@ PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
                    ("lbs_context", "LBS-Context"), ("peac_lbs", "PEAC-LBS"), ("peac", "PEAC"))),
     (OTHER, (("dreamer", "DreamerV2"),)),
 )
-STATE, ABLATION = "State-based DMC", "Context ablation"
-# the state-based DDPG tables, in the paper's row order
+STATE, ABLATION, ROBOSUITE = "State-based DMC", "Context ablation", "Robosuite"
+# the state-based DDPG tables and the DrQ Robosuite tables, in the paper's row order
 BACKBONE_LAYOUTS: Dict[str, Tuple] = {
     "ddpg": (
         (STATE, (("icm", "ICM"), ("rnd", "RND"), ("disagreement", "Disagreement"), ("proto", "ProtoRL"),
@@ -57,6 +59,10 @@ BACKBONE_LAYOUTS: Dict[str, Tuple] = {
                  ("becl", "BeCL"), ("peac", "PEAC"))),
         (ABLATION, (("lbs_context", "LBS-Context"), ("diayn_context", "DIAYN-Context"))),
         (OTHER, (("ddpg", "DDPG"),)),
+    ),
+    "drq": (
+        (ROBOSUITE, (("icm", "ICM"), ("rnd", "RND"), ("lbs", "LBS"), ("peac", "PEAC"))),
+        (OTHER, (("drq", "DrQ"),)),
     ),
 }
 _POSITION: Dict[str, Tuple[int, int]] = {m: (gi, mi) for gi, (_, ms) in enumerate(PAPER_LAYOUT)

@@ -11,6 +11,7 @@ This module only ties the parts together; each part is its own module:
                  the training embodiments only), normalised scores, seed-aggregated curves
   layout.py      the paper's row order and groups (skill discovery, exploration, other) and column order
   tables.py      per-task and per-suite tables      aggregates.py  rliable metrics with bootstrap CIs
+  robosuite_table.py  the paper's Robosuite table of the DrQ arms (task x robot arm, Train / Test means)
   figures.py     aggregate and curve figures
 
 A table row is an arm, (method, protocol variant): runs of different variants are never pooled.
@@ -26,6 +27,10 @@ Outputs (under OUT; the last scores)
   tables/per_suite_{train,unseen}.{md,csv}  arms x suite mean +- std over all (task, seed) runs (the
                                             layout of the paper's generalisation table)
   tables/per_task_long.csv, tables/run_scores.csv
+  tables/robosuite_drq.{md,csv}             (DrQ runs on robosuite suites) DrQ arms x (task, robot arm):
+                                            mean over seeds of the raw return on that arm at the scored
+                                            frame, then Robosuite Train / Test = mean of the training-arm /
+                                            Jaco cells (the paper's Robosuite tables); robosuite_drq_long.csv
   aggregates.{md,csv}                       median / IQM / mean / optimality gap + 95% stratified
                                             bootstrap CIs (rliable), per split
   figures/aggregate_<split>[_raw_<suite>].png  rliable interval-estimate figure
@@ -52,6 +57,7 @@ from .aggregates import aggregate_frame, aggregate_metrics, aggregates_markdown,
 from .experts import DEFAULT_EXPERTS, Experts, load_experts
 from .figures import plot_aggregates, plot_curves
 from .layout import arm_sort_key, display_name, task_label, task_slug, task_sort_key
+from .robosuite_table import embodiment_scores, robosuite_markdown, robosuite_table
 from .runs import SPLITS, ReportError, load_runs
 from .scores import best_scores, curve_frame, final_scores, normalise, score_frame
 from .tables import arm_markdown, per_suite_table, per_task_table
@@ -162,11 +168,27 @@ def write_aggregates(scores: pd.DataFrame, out: Path, reps: int, seed: int, warn
     return agg
 
 
+def write_robosuite(runs, scores: pd.DataFrame, tables: Path, which: str, warn: List[str],
+                    written: List[str]) -> List[str]:
+    """tables/robosuite_drq.{md,csv} (and _long.csv) where DrQ runs on robosuite suites were scored."""
+    wide, long = robosuite_table(embodiment_scores(runs, scores), warn=warn)
+    if wide.empty:
+        return []
+    tables.mkdir(parents=True, exist_ok=True)
+    _write(tables / "robosuite_drq.csv", written, frame=wide, index=True)
+    _write(tables / "robosuite_drq_long.csv", written, frame=long)
+    text = robosuite_markdown(wide, SCORE_TITLES[which])
+    _write(tables / "robosuite_drq.md", written, text)
+    return [text]
+
+
 def write_score_set(scores: pd.DataFrame, out: Path, which: str, reps: int, seed: int, warn: List[str],
-                    written: List[str]) -> Tuple[List[str], Optional[pd.DataFrame]]:
-    """Tables and aggregates of one score ("final" under OUT, "best" under OUT/best): (Markdown, aggregates)."""
+                    written: List[str], runs=()) -> Tuple[List[str], Optional[pd.DataFrame]]:
+    """Tables and aggregates of one score ("final" under OUT, "best" under OUT/best): (Markdown, aggregates).
+    runs: the loaded runs, for the per-embodiment returns of the Robosuite table."""
     out.mkdir(parents=True, exist_ok=True)
     md = write_tables(scores, out / "tables", which, written)
+    md += write_robosuite(runs, scores, out / "tables", which, warn, written)
     agg = write_aggregates(scores, out, reps, seed, warn, written, which)
     if agg is not None:
         lines = aggregates_markdown(agg)
@@ -221,12 +243,12 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
     md: List[str] = [f"# Report: {runs_dir}\n",
                      f"Runs used: {len(loaded.runs)} of {loaded.found} found. Experts: {experts.path}. "
                      f"Variant: the run's protocol.variant (config.yaml; 'unknown' where the run predates it), "
-                     f"prefixed by its backbone where that is not the Dreamer (e.g. ddpg/official).\n",
+                     f"prefixed by its backbone where that is not the Dreamer (e.g. ddpg/official, drq/official).\n",
                      f"Scores: {LAST_RULE}" + (f" {BEST_RULE}" if use_best else
                                                " (`--best` adds the best-frame scores under best/.)") + "\n"]
     if use_best:
         md.append("# Last scores\n")
-    sec, agg = write_score_set(scores, out, "final", reps, seed, warn, written)
+    sec, agg = write_score_set(scores, out, "final", reps, seed, warn, written, loaded.runs)
     md += sec
     if agg is not None:
         summary["aggregates"] = agg.to_dict(orient="records")
@@ -237,7 +259,7 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
         _write(out / "best" / "selection.csv", written, frame=selection)
         summary["best_selection"] = selection.to_dict(orient="records")
         md += ["# Best scores\n", BEST_RULE + "\n", "## Selected frames\n\n" + selection_markdown(selection)]
-        sec, agg_best = write_score_set(best, out / "best", "best", reps, seed, warn, written)
+        sec, agg_best = write_score_set(best, out / "best", "best", reps, seed, warn, written, loaded.runs)
         md += sec
         if agg_best is not None:
             summary["aggregates_best"] = agg_best.to_dict(orient="records")

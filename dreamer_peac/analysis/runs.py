@@ -7,8 +7,8 @@ baselines' corrected forms) or ``symmetric``) is read from
 config.yaml only. A run whose config.yaml has no such key (or no config.yaml at all) predates the key
 and is labelled ``unknown``: nothing says which fine-tuning rules it ran under.
 
-The backbone (config.yaml ``backbone``; absent: ``dreamer``, the only one before the key) is read the same
-way. A method name can exist on several backbones (``peac`` on the Dreamer and on DDPG), so the runs of a
+The backbone is read like the identity: from the records' ``backbone`` field (evaluate.py writes it), else
+config.yaml ``backbone``, else ``dreamer`` (the only one before the key). A method name can exist on several backbones (``peac`` on the Dreamer and on DDPG), so the runs of a
 backbone other than the Dreamer carry it in their variant label, ``<backbone>/<variant>`` (e.g.
 ``ddpg/official``): they get their own rows and are never pooled with, or taken for duplicates of, the
 Dreamer's runs. Nothing else in the report depends on the backbone.
@@ -151,7 +151,7 @@ def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
     """Read one run folder. Raises RunSkipped(reason) when it cannot be used.
 
     Identity fields come from the records (they must agree within the file; a file that mixes
-    methods, suites, tasks or seeds is skipped); config.yaml fills in what the records lack. A record
+    methods, suites, tasks, seeds, phases or backbones is skipped); config.yaml fills in what the records lack. A record
     repeated for the same (frame, embodiment) keeps the last one.
     """
     run_dir = Path(run_dir)
@@ -168,11 +168,11 @@ def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
         raise RunSkipped("eval.jsonl has no usable records" + (f" ({len(problems)} bad line(s))" if problems else ""))
     cfg = read_config(run_dir)
     ident = {}
-    for key in ID_FIELDS + ("phase",):
+    for key in ID_FIELDS + ("phase", "backbone"):
         values = sorted({str(r[key]) for r in records if r.get(key) is not None})
         if len(values) > 1:
             what = {"suite": "suites", "method": "methods", "task": "tasks", "seed": "seeds",
-                    "phase": "phases"}[key]
+                    "phase": "phases", "backbone": "backbones"}[key]
             raise RunSkipped(f"eval.jsonl mixes {what} {values}; one run folder must hold one run")
         if values:
             ident[key] = values[0]
@@ -201,7 +201,7 @@ def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
         warn.append(f"{run_dir}: {n - len(df)} repeated (frame, embodiment) record(s); kept the last of each")
     return Run(path=run_dir, method=ident["method"], suite=ident["suite"], task=ident["task"], seed=seed,
                phase=ident.get("phase", "finetune"), records=df,
-               variant=variant_label(cfg.get("variant", UNKNOWN_VARIANT), cfg.get("backbone", DEFAULT_BACKBONE)))
+               variant=variant_label(cfg.get("variant", UNKNOWN_VARIANT), ident.get("backbone", DEFAULT_BACKBONE)))
 
 
 def find_run_dirs(runs_dir: Path) -> List[Path]:
