@@ -10,6 +10,9 @@
     python benchmarks/update_throughput.py --preset small --count-ops [--compile]
     # train.compile=true against eager, interleaved (the first, untimed update of the compiled side compiles)
     python benchmarks/update_throughput.py --preset paper --precision fp32 --compile-ab --rounds 3 --threads 1
+    # backbone=drq: our DrQ update against RL-ViGen's algos/drq.py, and our PEAC-on-DrQ update
+    # (benchmarks/update_throughput_drq.py, which takes the options after --backbone drq)
+    python benchmarks/update_throughput.py --backbone drq --official /path/to/RL-ViGen --size paper --rounds 2
 
 Measurements are INTERLEAVED: each round runs every side once (`--reps` timed updates each, the order
 rotated from round to round), so a machine that drifts (other jobs on shared cores) slows every side
@@ -208,6 +211,17 @@ def count_ops(agent: Agent, batch) -> Dict[str, object]:
 
 
 def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--backbone" in argv:
+        i = argv.index("--backbone")
+        backbone = argv[i + 1] if i + 1 < len(argv) else ""
+        del argv[i:i + 2]
+        if backbone == "drq":
+            import update_throughput_drq
+            return update_throughput_drq.main(argv)
+        if backbone != "dreamer":
+            raise SystemExit(f"--backbone {backbone!r}: choices dreamer, drq (ddpg: "
+                             "benchmarks/update_throughput_ddpg.py)")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="paper", choices=["paper", "small", "cpu"])
     p.add_argument("--batch", type=int, default=16)

@@ -1,0 +1,154 @@
+"""Update throughput of the DrQ backbone: our update against RL-ViGen's (algos/drq.py), and our PEAC update.
+
+    python benchmarks/update_throughput.py --backbone drq --official DIR --size paper --rounds 2
+    python benchmarks/update_throughput.py --backbone drq --official DIR --size cpu --rounds 5
+    python benchmarks/update_throughput.py --backbone drq --official DIR --smoke     # width 32, batch 4
+(or `python benchmarks/update_throughput_drq.py ...` with the same options.)
+
+DIR: an RL-ViGen checkout or an export of `algos utils.py` (benchmarks/parity_drq.py imports it; nothing of it is
+copied here). Sizes: `paper` = width 1024, batch 256 (drq_config.yaml:22, :49); `cpu` = width 256, batch 64
+(configs/drq/preset/cpu.yaml). 84x84 frames, 3 stacked (9 channels), 7 actions, fp32 on CPU, one thread
+(--threads to change), all sides in one process on one prepared batch (random uint8 frames), so no side
+times a replay sampler. Sides:
+- `ours/drq`: DrQAgent.update(batch) (backbone=drq, method=drq, phase=train), drawing its own shifts and noise;
+- `rlvigen/drq`: RL-ViGen's DrQAgent.update(iter([batch]), 0) (use_tb off, as its scripts pass), drawing its own;
+- `ours/peac`: DrQAgent.update(batch) with method=peac phase=pretrain: the same DrQ update on the intrinsic
+  reward, plus PEAC's context model (GRU over the 10 previous (feature, action) pairs, its Adam step) and the
+  encoding of the 10 history stacks (B*10 frames stacks through the encoder, no grad) that it reads; its batch
+  adds his_obs (B,10,9,84,84) uint8 and his_action (B,10,7) and has no reward.
+Every side steps its real Adam optimisers and its Polyak target.
+
+Timing is INTERLEAVED: each round runs every side `--reps` times, the order rotated from round to round, so a
+drifting machine (other jobs on shared cores) slows every side alike. Printed per side: the median and the
+fastest wall-clock ms per update, and the fastest process CPU ms. Ratios: rlvigen / ours (> 1: ours is
+faster) and ours/peac / ours/drq (PEAC's cost on top of DrQ). Last lines, machine-readable:
+`update_ms[<side>]=<median ms>`, `speedup[drq]=<rlvigen median / ours median>`, `peac_cost=<ratio>`.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Dict, List
+
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+for p in (str(REPO), str(REPO / "benchmarks")):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+import parity_drq as P  # noqa: E402
+
+SIZES = {"paper": P.Sizes(1024, 256), "cpu": P.Sizes(256, 64), "smoke": P.Sizes(32, 4)}
+HISTORY = 10                  # configs/drq/backbone.yaml ddpg.history (the paper's Robosuite PEAC table)
+
+
+def cpu_model() -> str:
+    """The CPU as /proc/cpuinfo names it, with its core count and widest vector units."""
+    from update_throughput import cpu_model as full
+    return full()
+
+
+def peac_batch(s: P.Sizes, seed: int = 0) -> Dict[str, torch.Tensor]:
+    b = P.make_batch(s, seed)
+    del b["reward"]
+    g = torch.Generator().manual_seed(seed + 7)
+    b["his_obs"] = torch.randint(0, 256, (s.batch, HISTORY, 3 * P.STACK, P.SIZE, P.SIZE), dtype=torch.uint8,
+                                 generator=g)
+    b["his_action"] = torch.rand(s.batch, HISTORY, P.ACT, generator=g) * 2 - 1
+    return b
+
+
+def ours_update(s: P.Sizes, method: str) -> Callable[[], None]:
+    if method == "peac":
+        agent = P.build_ours(s, [f"ddpg.history={HISTORY}"], method="peac", phase="pretrain")
+        batch = peac_batch(s)
+    else:
+        agent = P.build_ours(s)
+        batch = P.make_batch(s)
+    return lambda: agent.update(batch)
+
+
+def rlvigen_update(ns, s: P.Sizes) -> Callable[[], None]:
+    agent = P.build_official(ns, s, use_tb=False)
+    batch = P.official_batch(P.make_batch(s))
+    return lambda: agent.update(iter([batch]), 0)
+
+
+def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int):
+    names = list(sides)
+    wall: Dict[str, List[float]] = {n: [] for n in names}
+    cpu: Dict[str, List[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        order = names[r % len(names):] + names[:r % len(names)]
+        for n in order:
+            for _ in range(reps):
+                t, c = time.perf_counter(), time.process_time()
+                sides[n]()
+                wall[n].append((time.perf_counter() - t) * 1000)
+                cpu[n].append((time.process_time() - c) * 1000)
+        print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {wall[n][-1]:.0f} ms" for n in order), flush=True)
+    return wall, cpu
+
+
+def main(argv=None) -> Dict[str, float]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--official", default="", help="RL-ViGen checkout or export (algos/drq.py, utils.py)")
+    p.add_argument("--size", default="cpu", choices=["paper", "cpu"],
+                   help="paper: width 1024, batch 256; cpu: width 256, batch 64")
+    p.add_argument("--methods", default="drq,peac", help="our sides, comma-separated among drq,peac")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (every side once per round)")
+    p.add_argument("--reps", type=int, default=1, help="timed updates per side per round")
+    p.add_argument("--warmup", type=int, default=1, help="untimed updates per side first")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--smoke", action="store_true", help="width 32, batch 4, one round")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    s = SIZES["smoke" if args.smoke else args.size]
+    rounds = 1 if args.smoke else args.rounds
+    methods = [m for m in args.methods.split(",") if m]
+    bad = [m for m in methods if m not in ("drq", "peac")]
+    if bad or not methods:
+        raise SystemExit(f"--methods: {bad or 'empty'}; choose among drq,peac")
+    print(f"cpu: {cpu_model()}  torch {torch.__version__}  threads={torch.get_num_threads()}  fp32")
+    print(f"size={'smoke' if args.smoke else args.size}: width {s.hidden}, batch {s.batch}, obs ({3 * P.STACK},"
+          f"{P.SIZE},{P.SIZE}) uint8, {P.ACT} actions, PEAC history {HISTORY}")
+    sides: Dict[str, Callable[[], None]] = {}
+    if "drq" in methods:
+        sides["ours/drq"] = ours_update(s, "drq")
+    if args.official:
+        ns = P.load_rlvigen(args.official)
+        sides["rlvigen/drq"] = rlvigen_update(ns, s)
+    if "peac" in methods:
+        sides["ours/peac"] = ours_update(s, "peac")
+    for name, fn in sides.items():
+        t = time.perf_counter()
+        for _ in range(args.warmup):
+            fn()
+        print(f"warm-up {name}: {time.perf_counter() - t:.1f} s ({args.warmup} updates)", flush=True)
+    print(f"rounds={rounds} reps={args.reps} (interleaved)")
+    wall, cpu = interleaved(sides, rounds, args.reps)
+    print(f"{'side':<14} {'median ms':>10} {'min ms':>9} {'CPU median ms':>14} {'CPU min ms':>11}")
+    for n in sides:
+        print(f"{n:<14} {statistics.median(wall[n]):10.1f} {min(wall[n]):9.1f} {statistics.median(cpu[n]):14.1f} "
+              f"{min(cpu[n]):11.1f}")
+    print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
+    out: Dict[str, float] = {}
+    for n in sides:
+        out[f"update_ms[{n}]"] = statistics.median(wall[n])
+        print(f"update_ms[{n}]={statistics.median(wall[n]):.1f}")
+    med = {n: statistics.median(wall[n]) for n in sides}
+    cmed = {n: statistics.median(cpu[n]) for n in sides}
+    for key, (a, b) in (("speedup[drq]", ("rlvigen/drq", "ours/drq")), ("peac_cost", ("ours/peac", "ours/drq"))):
+        if a in sides and b in sides:
+            out[key] = med[a] / med[b]
+            print(f"{key}={out[key]:.2f}  ({a} / {b}, median wall; min wall {min(wall[a]) / min(wall[b]):.2f}, "
+                  f"median CPU {cmed[a] / cmed[b]:.2f})")
+    return out
+
+
+if __name__ == "__main__":
+    main()
