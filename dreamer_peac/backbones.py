@@ -73,7 +73,7 @@ def state_methods() -> Dict[str, type]:
     while todo:
         cls = todo.pop(0)
         todo += cls.__subclasses__()
-        if "name" in vars(cls):
+        if "name" in vars(cls) and "ddpg" in cls.backbones:
             if cls.name in out and out[cls.name] is not cls:
                 raise RuntimeError(f"two DDPG methods are named {cls.name!r}: {out[cls.name]} and {cls}")
             out[cls.name] = cls
@@ -81,11 +81,11 @@ def state_methods() -> Dict[str, type]:
 
 
 def drq_methods() -> Dict[str, type]:
-    """The methods of the drq backbone: plain DrQ (the `StateMethod` base, named after the backbone) and the
+    """The methods of the drq backbone: plain DrQ (`PlainDrQ`, no modules) and the
     `StateMethod` adapters that list "drq" in their `backbones` (they read encoder features as their obs)."""
-    from .ddpg.method import StateMethod
+    from .ddpg.method import PlainDrQ
 
-    out = {"drq": StateMethod}
+    out = {"drq": PlainDrQ}
     out.update({n: c for n, c in state_methods().items() if "drq" in vars(c).get("backbones", ())})
     return out
 

@@ -137,6 +137,15 @@ class StateMethod(nn.Module):
         return 0
 
 
+class PlainDrQ(StateMethod):
+    """Plain DrQ on the extrinsic reward (backbone=drq's from-scratch agent; no modules, no intrinsic reward)."""
+
+    name = "drq"
+    paper_name = "DrQ"
+    reference = "Yarats et al. 2021, Image Augmentation Is All You Need (DrQ)"
+    backbones = ("drq",)
+
+
 class SkillState(StateMethod):
     """A skill (meta) method: the actor and the critic take cat(obs, meta), meta (B,K) from the policy state.
 
