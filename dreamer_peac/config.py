@@ -213,6 +213,10 @@ class EnvConfig:
                                      # True: one vector-env worker process per embodiment
     shadowsize: int = 0              # 0 keeps the model's own (paper look); 512 is a cheaper choice
     obs_state: bool = False          # also return the proprioceptive state vector
+    osc_frame: str = "base"          # robosuite: the frame of the arms' OSC deltas, "base" (robosuite 1.5) or
+                                     # "world" (robosuite 1.4, RL-ViGen; configs/drq/backbone.yaml)
+    two_arm_layout: str = "parallel"  # robosuite TwoArmPegInHole: "parallel" or "opposed" (robosuite's
+                                     # single-arm-opposed default, RL-ViGen; configs/drq/backbone.yaml)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -338,7 +342,7 @@ SHAPE_KEYS = (
     "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
     "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant",
     "method.baseline_units", "method.rnd_rep_dim", "method.p2e_models", "method.choreo_code_dim",
-    "env.suite", "env.image_size", "env.obs_state", "phase", "backbone", "ddpg.hidden", "ddpg.history",
+    "env.suite", "env.image_size", "env.obs_state", "env.osc_frame", "env.two_arm_layout", "phase", "backbone", "ddpg.hidden", "ddpg.history",
     "ddpg.context_hidden", "ddpg.nstep", "drq.feature_dim", "drq.frame_stack", "drq.conv_channels",
     "drq.actor_layers", "drq.critic_layers",
 )
@@ -436,6 +440,8 @@ def validate(cfg: Config) -> None:
         "ddpg.skill_record": ("official", "acted"),
         "protocol.variant": ("official", "symmetric", "corrected"),
         "backbone": ("dreamer", "ddpg", "drq"),
+        "env.osc_frame": ("base", "world"),
+        "env.two_arm_layout": ("parallel", "opposed"),
     }
     for key, allowed in choices.items():
         value = get_key(cfg, key)

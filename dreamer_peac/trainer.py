@@ -18,7 +18,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -48,11 +48,14 @@ class EnvFactory:
     obs_state: bool
     shadowsize: int
     pixels: bool = True   # False: a state-only agent, so the env skips rendering
+    robosuite: Tuple[Tuple[str, str], ...] = ()   # robosuite-only keywords (osc_frame, two_arm_layout)
 
     def __call__(self, eid: int):
         import envs
 
         extra = {} if self.pixels else {"pixels": False}
+        if self.robosuite and envs.get_suite(self.suite).kind == "robosuite":
+            extra.update(dict(self.robosuite))
         return envs.make_env(self.suite, self.task, eid, seed=self.seed, image_size=self.image_size,
                              action_repeat=self.action_repeat, episode_frames=self.episode_frames,
                              reward_free=self.reward_free, obs_state=self.obs_state,
@@ -63,7 +66,8 @@ def env_factory(cfg: Config, reward_free: bool) -> EnvFactory:
     e = cfg.env
     return EnvFactory(e.suite, e.task, cfg.seed, e.image_size, e.action_repeat, e.episode_frames,
                       reward_free, e.obs_state or cfg.model.obs == "state", e.shadowsize,
-                      pixels=cfg.model.obs == "pixels")
+                      pixels=cfg.model.obs == "pixels",
+                      robosuite=(("osc_frame", e.osc_frame), ("two_arm_layout", e.two_arm_layout)))
 
 
 def resolve_device(cfg: Config) -> torch.device:

@@ -237,14 +237,19 @@ def proprio_state(env) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # Construction
 # ---------------------------------------------------------------------------------------------
+OSC_FRAMES = ("base", "world")           # the frame of the arms' OSC_POSE deltas (robosuite 1.5 input_ref_frame)
+TWO_ARM_LAYOUTS = {"parallel": "parallel", "opposed": "single-arm-opposed"}
+
+
 def robosuite_kwargs(env_name: str, robot: str, seed: Optional[int], image_size: int,
-                     episode_frames: int, reward_shaping: bool = True) -> dict:
+                     episode_frames: int, reward_shaping: bool = True, osc_frame: str = "base",
+                     two_arm_layout: str = "parallel") -> dict:
     """The ``robosuite.make`` arguments this module uses (also used by the raw benchmark)."""
-    return dict(_base_kwargs(env_name, robot), camera_heights=image_size, camera_widths=image_size,
-                reward_shaping=reward_shaping, horizon=int(episode_frames), seed=seed)
+    return dict(_base_kwargs(env_name, robot, osc_frame, two_arm_layout), camera_heights=image_size,
+                camera_widths=image_size, reward_shaping=reward_shaping, horizon=int(episode_frames), seed=seed)
 
 
-def controller_config(robot: str) -> dict:
+def controller_config(robot: str, osc_frame: str = "base") -> dict:
     """robosuite's BASIC composite controller config, restricted to the parts ``robot`` has.
 
     (BASIC lists both arms, torso, head, base and legs; robosuite warns about every part a robot
@@ -258,18 +263,25 @@ def controller_config(robot: str) -> dict:
     if ROBOT_CLASS_MAPPING.get(robot) is FixedBaseRobot and robot in REGISTERED_ROBOTS:
         arms = set(REGISTERED_ROBOTS[robot].arms)
         cfg["body_parts"] = {k: v for k, v in cfg["body_parts"].items() if k in arms}
+    for part in cfg["body_parts"].values():
+        if part.get("type") == "OSC_POSE":
+            part["input_ref_frame"] = osc_frame
     return cfg
 
 
-def _base_kwargs(env_name: str, robot: str) -> dict:
+def _base_kwargs(env_name: str, robot: str, osc_frame: str = "base", two_arm_layout: str = "parallel") -> dict:
+    if osc_frame not in OSC_FRAMES:
+        raise ValueError(f"osc_frame={osc_frame!r} is not one of {list(OSC_FRAMES)}")
+    if two_arm_layout not in TWO_ARM_LAYOUTS:
+        raise ValueError(f"two_arm_layout={two_arm_layout!r} is not one of {list(TWO_ARM_LAYOUTS)}")
     two_arm = env_name in TWO_ARM_TASKS
     kw = dict(robots=[robot, robot] if two_arm else robot,
-              controller_configs=controller_config(robot),
+              controller_configs=controller_config(robot, osc_frame),
               has_renderer=False, has_offscreen_renderer=True, use_camera_obs=False,
               camera_names=CAMERA, reward_scale=1.0, control_freq=CONTROL_FREQ,
               ignore_done=True, hard_reset=False)
     if two_arm:
-        kw["env_configuration"] = "parallel"
+        kw["env_configuration"] = TWO_ARM_LAYOUTS[two_arm_layout]
     return kw
 
 
@@ -283,7 +295,10 @@ def make_robosuite_env(suite_spec, embodiment_spec, task: str, seed: Optional[in
     (500 control steps), ``horizon`` (agent steps; overrides episode_frames), ``shadowsize`` (0: the
     model's own), ``camera`` ("agentview"), ``reward_shaping`` (True), ``fast_render`` (False; True
     turns off reflections and multisample anti-aliasing: ~3x faster frames on a CPU, a different
-    look, so not for the benchmark's numbers), ``render_mode``.
+    look, so not for the benchmark's numbers), ``render_mode``, ``osc_frame`` ("base": the arm
+    deltas in the robot's base frame, robosuite 1.5's default; "world": in the world frame, as robosuite
+    1.4 and RL-ViGen's DrQ runs) and ``two_arm_layout`` ("parallel", or "opposed": robosuite's default
+    single-arm-opposed, the arms facing each other, as RL-ViGen's TwoArmPegInHole).
     """
     return RobosuiteEnv(suite_spec, embodiment_spec, task, seed=seed, image_size=image_size,
                         reward_free=reward_free, obs_state=obs_state, **kw)
@@ -298,7 +313,8 @@ class RobosuiteEnv(ClosesOnDelete, EmbodimentEnv):
                  action_repeat: int = DEFAULT_ACTION_REPEAT,
                  episode_frames: int = DEFAULT_EPISODE_FRAMES, horizon: Optional[int] = None,
                  shadowsize: int = 0, camera: str = CAMERA, reward_shaping: bool = True,
-                 fast_render: bool = False, render_mode: Optional[str] = "rgb_array"):
+                 fast_render: bool = False, render_mode: Optional[str] = "rgb_array",
+                 osc_frame: str = "base", two_arm_layout: str = "parallel"):
         spec = suite if isinstance(suite, SuiteSpec) else get_suite(suite)
         if spec.kind != "robosuite":
             raise ValueError(f"suite {spec.name!r} is not a robosuite suite; robosuite suites: "
@@ -333,7 +349,8 @@ class RobosuiteEnv(ClosesOnDelete, EmbodimentEnv):
         self._obs_state = bool(obs_state)
 
         kwargs = robosuite_kwargs(env_name, robot, seed, image_size, episode_frames,
-                                  reward_shaping=reward_shaping)
+                                  reward_shaping=reward_shaping, osc_frame=osc_frame,
+                                  two_arm_layout=two_arm_layout)
         env = rs.make(env_name, **kwargs)
         self._env = env
         if camera not in env.sim.model.camera_names:

@@ -266,3 +266,26 @@ def test_robosuite_pretrain_finetune_eval(tmp_path, method):
     assert [(r["embodiment_name"], r["split"]) for r in last] == [
         ("Panda", "train"), ("IIWA", "train"), ("Kinova3", "train"), ("Jaco", "unseen")]
     assert all(r["backbone"] == "drq" and np.isfinite(r["return_mean"]) for r in rows)
+
+
+def test_robosuite_world_frame_and_opposed_layout_as_rlvigen():
+    """configs/drq/backbone.yaml builds the envs as RL-ViGen's robosuite 1.4 does: OSC deltas in the world
+    frame, TwoArmPegInHole's arms facing each other; the defaults stay robosuite 1.5's."""
+    pytest.importorskip("envs.robosuite_env")
+    from dreamer_peac.trainer import env_factory
+
+    cfg = load_config(["backbone=drq", "env.suite=robosuite_peg_in_hole"])
+    assert (cfg.env.osc_frame, cfg.env.two_arm_layout, cfg.env.image_size) == ("world", "opposed", 84)
+    env = env_factory(cfg, reward_free=False)(0)
+    try:
+        rs = env.unwrapped_robosuite
+        parts = [c for r in rs.robots for c in r.composite_controller.part_controllers.values()
+                 if hasattr(c, "input_ref_frame")]
+        assert [c.input_ref_frame for c in parts] == ["world", "world"]
+        assert not np.allclose(rs.robots[0].base_ori, np.eye(3))          # a rotated base: opposed
+        assert env.reset(seed=0)[0]["image"].shape == (3, 84, 84)
+    finally:
+        env.close()
+    with pytest.raises(ConfigError, match="osc_frame"):
+        load_config(["env.osc_frame=tool"])
+    assert load_config([]).env.osc_frame == "base"

@@ -9,6 +9,8 @@ env:
   image_size: 84                   # robo_config.yaml:2-3 (the Dreamer's Robosuite runs keep 64)
   action_repeat: 1                 # the paper's table (RL-ViGen's cfg says 2)
   episode_frames: 500              # robosuite horizon 500 (robo_config.yaml:21)
+  osc_frame: world                 # OSC_POSE deltas in the world frame, as robosuite 1.4 (osc.py:96-97)
+  two_arm_layout: opposed          # TwoArmPegInHole: robosuite's single-arm-opposed default (two_arm_env.py:23-24)
 ddpg:                              # the model-free family's shared keys, at DrQ's values
   hidden: 1024                     # hidden_dim (drq_config.yaml:49)
   lr: 1.0e-4                       # all four Adams (drq_config.yaml:32)
