@@ -37,7 +37,7 @@ def test_backbone_layering_and_errors():
     assert (cpu.ddpg.hidden, cpu.train.batch_size, cpu.method.name) == (256, 256, "peac")
     assert load_config([]).backbone == "dreamer" and load_config([]).train.batch_size == 50
     with pytest.raises(ConfigError, match="backbone"):
-        load_config(["backbone=drq"])
+        load_config(["backbone=sac"])
     with pytest.raises(ConfigError, match="model.obs"):
         load_config(["backbone=ddpg", "model.obs=pixels"])
     with pytest.raises(ConfigError, match="preset"):
