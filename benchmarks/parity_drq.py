@@ -218,8 +218,14 @@ def our_overrides(s: Sizes, method: str = "drq", phase: str = "train") -> List[s
             f"train.batch_size={s.batch}", "train.device=cpu"]
 
 
+_CONFIGS: Dict[tuple, object] = {}
+
+
 def build_ours(s: Sizes, extra: Sequence[str] = (), method: str = "drq", phase: str = "train"):
-    cfg = load_config(our_overrides(s, method, phase) + list(extra))
+    key = tuple(our_overrides(s, method, phase) + list(extra))
+    if key not in _CONFIGS:                # read the config files once per process
+        _CONFIGS[key] = load_config(list(key))
+    cfg = copy.deepcopy(_CONFIGS[key])
     return make_agent(cfg, {"image": ((FRAMES, SIZE, SIZE), np.uint8)}, ACT, EMBODIMENTS, "cpu")
 
 
@@ -683,29 +689,34 @@ def run(official: str, s: Sizes, updates: int = 3, seed: int = 0, per_tensor: bo
     with deterministic_cpu(1):
         for sec in sections:
             rows += run_section(ns, sec, s, updates, seed, per_tensor, our_extra, perturb, progress)
+            if progress:       # each section's table as soon as it is done
+                print_table([r for r in rows if r.section == sec], notes=False)
         for name, dt in (("fp32", torch.float32), ("fp64", torch.float64)):
             rows.append(Row("unit", 0, f"tanh-normal logp grad, {name}", *_logprob_grad(ns, dt), note=NOTE_INFO))
+        if progress:
+            print_table([r for r in rows if r.section == "unit"], notes=False)
     return rows
 
 
-def print_table(rows: List[Row]) -> float:
-    notes: List[str] = []
+def print_table(rows: List[Row], notes: bool = True) -> float:
+    seen: List[str] = []
     section = None
     for r in rows:
         if r.section != section:
             section = r.section
             print(f"\n[{section}]")
             print(f"{'upd':>3} {'row':<40} {'max_abs_err':>11} {'max_rel_err':>11}  status")
-        if r.note and r.note not in notes:
-            notes.append(r.note)
+        if r.note and r.note not in seen:
+            seen.append(r.note)
         status = "PASS" if r.ok else "FAIL"
         if r.note:
             status = f"{status.lower()} {r.note.split(']')[0]}]"
         worst = f"  ({r.worst})" if r.worst else ""
         print(f"{r.update:>3} {r.quantity:<40} {r.abs_err:11.2e} {r.rel_err:11.2e}  {status}{worst}")
-    print()
-    for n in notes:
-        print(n)
+    if notes:
+        print()
+        for n in seen:
+            print(n)
     counted = [r.rel_err for r in rows if r.counted]
     return max(counted, default=0.0)
 
@@ -756,7 +767,10 @@ def main(argv=None) -> float:
     print(f"fp32 CPU, 1 thread, deterministic; width {s.hidden}, batch {s.batch}, obs ({3 * STACK},{SIZE},{SIZE}) "
           f"uint8, {ACT} actions, {updates} update(s) per section; PASS: max_rel_err <= {TOL:g}")
     rows = run(args.official, s, updates, args.seed, args.per_tensor, sections, ns=ns, progress=True)
-    worst = print_table(rows)
+    print()
+    for note in dict.fromkeys(r.note for r in rows if r.note):
+        print(note)
+    worst = max((r.rel_err for r in rows if r.counted), default=0.0)
     print(f"parity_max_rel_err={worst:.3g}  (counted rows: section stepwise)")
     return worst
 
