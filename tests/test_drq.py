@@ -289,3 +289,14 @@ def test_robosuite_world_frame_and_opposed_layout_as_rlvigen():
     with pytest.raises(ConfigError, match="osc_frame"):
         load_config(["env.osc_frame=tool"])
     assert load_config([]).env.osc_frame == "base"
+
+
+def test_tsne_features_stack_each_step_from_the_sequence():
+    ag = agent_for()
+    x = torch.randint(0, 256, (2, 4, 3, S, S), dtype=torch.uint8)
+    f = ag.features({"image": x})
+    assert f.shape == (2, 4, ag.cfg.drq.feature_dim)
+    with torch.no_grad():
+        first = ag.critic.trunk(ag.encoder(x[:, 0].repeat(1, 3, 1, 1)))            # t=0: frame 0 three times
+        third = ag.critic.trunk(ag.encoder(torch.cat([x[:, 1], x[:, 2], x[:, 3]], 1)))
+    assert torch.allclose(f[:, 0], first, atol=1e-6) and torch.allclose(f[:, 3], third, atol=1e-6)

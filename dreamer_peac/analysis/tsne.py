@@ -279,9 +279,12 @@ def collect_features(agent, make_env_fn: Callable[[int, int], object], embodimen
                     "is_first": torch.as_tensor(is_first).to(device),
                     "embodiment_id": torch.full((1, T), eid, dtype=torch.int64, device=device),
                 })
-                with torch.no_grad():
-                    post = agent.observe(batch)
-                f = _to_numpy(post["deter" if deter_only else "feat"])[0].reshape(T, -1).astype(np.float32)
+                with torch.no_grad():   # the Dreamer's posterior (deter or feat); another backbone's features()
+                    if hasattr(agent, "observe"):
+                        latent = agent.observe(batch)["deter" if deter_only else "feat"]
+                    else:
+                        latent = agent.features(batch)
+                f = _to_numpy(latent)[0].reshape(T, -1).astype(np.float32)
                 feats.append(f)
                 labels.append(np.full(T, eid, dtype=np.int64))
                 episode_idx.append(np.full(T, ep, dtype=np.int64))
