@@ -30,7 +30,6 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.distributions import TanhTransform
 
 from ..backbones import NonFiniteLossError, copy_modules
 from ..ddpg.agent import DDPGAgent
@@ -55,10 +54,9 @@ def sample_with_logp(dist, eps: Tensor) -> Tuple[Tensor, Tensor]:
     """The reparameterised sample tanh(mu + std eps) of a squashed normal and its log-prob summed over the
     action dims -> ((B,A), (B,1))."""
     base = dist.base_dist
-    x = base.loc + base.scale * eps
-    a = torch.tanh(x)
-    logp = base.log_prob(x) - TanhTransform().log_abs_det_jacobian(x, a)
-    return a, logp.sum(-1, keepdim=True)
+    x = base.loc + eps * base.scale                    # Normal.rsample's own expression
+    a = dist.transforms[0](x)                          # tanh, cached: log_prob(a) reads this x back
+    return a, dist.log_prob(a).sum(-1, keepdim=True)
 
 
 class DrQAgent(DDPGAgent):
