@@ -19,25 +19,14 @@ from typing import Optional, Tuple
 import torch
 from torch import nn
 
+from ..nets.heads import orthogonal_init, relu_mlp
+
 Tensor = torch.Tensor
 
 
-def orthogonal_init(module: nn.Module) -> None:
-    """Every nn.Linear below `module`: orthogonal weights (gain 1), zero bias."""
-    for m in module.modules():
-        if isinstance(m, nn.Linear):
-            nn.init.orthogonal_(m.weight.data)
-            if m.bias is not None:
-                m.bias.data.fill_(0.0)
-
-
 def mlp(inp: int, hidden: int, out: int, layers: int = 2) -> nn.Sequential:
-    """`layers` hidden ReLU layers of width `hidden`, then a Linear to `out`."""
-    mods, d = [], inp
-    for _ in range(layers):
-        mods += [nn.Linear(d, hidden), nn.ReLU(inplace=True)]
-        d = hidden
-    return nn.Sequential(*mods, nn.Linear(d, out))
+    """`layers` hidden ReLU layers of width `hidden`, then a Linear to `out` (nets.heads.relu_mlp)."""
+    return relu_mlp(inp, out, hidden, layers)
 
 
 def trunk(inp: int, width: int) -> nn.Sequential:

@@ -24,7 +24,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-from ..ddpg.nets import mlp, orthogonal_init
+from ..ddpg.nets import mlp
+from ..nets.heads import orthogonal_init
 
 Tensor = torch.Tensor
 
@@ -45,10 +46,7 @@ class Encoder(nn.Module):
                                      nn.Conv2d(width, width, 3, stride=1), nn.ReLU(),
                                      nn.Conv2d(width, width, 3, stride=1), nn.ReLU())
         self.repr_dim = width * conv_out(size) ** 2
-        for m in self.modules():
-            if isinstance(m, nn.Conv2d):
-                nn.init.orthogonal_(m.weight.data, nn.init.calculate_gain("relu"))
-                m.bias.data.fill_(0.0)
+        orthogonal_init(self)
 
     def forward(self, obs: Tensor) -> Tensor:
         """obs (B,C,S,S) with values in [0, 255] (uint8 or float) -> (B,R)."""

@@ -51,36 +51,13 @@ import torch
 from torch import nn
 
 from ..nets import ConvEncoder, ScalarHead, StreamNorm, unit_normal_nll
+from ..nets.heads import orthogonal_init, relu_mlp  # noqa: F401  (the baselines import them from here)
 from .base import Method
 
 Tensor = torch.Tensor
 
 
 # ---- init ------------------------------------------------------------------------------------------
-def orthogonal_init(module: nn.Module) -> nn.Module:
-    """Orthogonal weights (ReLU gain for convs), zero biases, on every Linear / Conv2d inside `module`."""
-    for m in module.modules():
-        if isinstance(m, nn.Linear):
-            nn.init.orthogonal_(m.weight)
-            if m.bias is not None:
-                nn.init.zeros_(m.bias)
-        elif isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
-            nn.init.orthogonal_(m.weight, nn.init.calculate_gain("relu"))
-            if m.bias is not None:
-                nn.init.zeros_(m.bias)
-    return module
-
-
-def relu_mlp(inp: int, out: int, hidden: int, layers: int) -> nn.Sequential:
-    """`layers` hidden Linear+ReLU layers of `hidden` units, then Linear(hidden -> out)."""
-    mods, dim = [], inp
-    for _ in range(layers):
-        mods += [nn.Linear(dim, hidden), nn.ReLU()]
-        dim = hidden
-    mods.append(nn.Linear(dim, out))
-    return nn.Sequential(*mods)
-
-
 def embed_dim(cfg) -> int:
     """The encoder's output size E for this config (the world model builds the same encoder)."""
     m = cfg.model

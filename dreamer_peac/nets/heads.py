@@ -63,13 +63,30 @@ class Actor(nn.Module):
 
 
 def orthogonal_init(module: nn.Module) -> nn.Module:
-    """Orthogonal weights and zero biases for every Linear (the official `utils.weight_init`, CEURL
-    utils.py:60-65, applied to PEAC's task model and the DIAYN networks)."""
+    """The official `utils.weight_init` (CEURL utils.py:60-69, RL-ViGen utils.py:52-61) on every layer inside
+    `module`: Linear orthogonal (gain 1), Conv orthogonal with calculate_gain('relu'), zero biases. The one
+    init of every model-free network and of the URL baselines' modules. -> module."""
     for m in module.modules():
         if isinstance(m, nn.Linear):
             nn.init.orthogonal_(m.weight)
+        elif isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.orthogonal_(m.weight, nn.init.calculate_gain("relu"))
+        else:
+            continue
+        if m.bias is not None:
             nn.init.zeros_(m.bias)
     return module
+
+
+def relu_mlp(inp: int, out: int, hidden: int, layers: int) -> nn.Sequential:
+    """`layers` hidden Linear+ReLU layers of `hidden` units, then Linear(hidden -> out) (the URL / DDPG /
+    DrQ MLP; layers = 0 is one Linear)."""
+    mods, dim = [], inp
+    for _ in range(layers):
+        mods += [nn.Linear(dim, hidden), nn.ReLU()]
+        dim = hidden
+    mods.append(nn.Linear(dim, out))
+    return nn.Sequential(*mods)
 
 
 class Discriminator(nn.Module):
