@@ -160,18 +160,7 @@ class DDPGAgent:
         m.prepare_update(batch, self)
         metrics: Dict[str, Tensor] = {}
         checks: List[Tensor] = []
-        reward = None
-        if m.trains_now:
-            for part in m.loss_batches(batch):
-                losses, mmetrics, reward = m.losses(part)
-                metrics.update(mmetrics)
-                for g, loss in losses.items():
-                    opt = self.optims[f"method/{g}"]
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    metrics[f"{g}_loss"] = loss.detach()
-                    checks.append(loss.detach())
+        reward = self.step_method(batch, metrics, checks) if m.trains_now else None
         if pretrain:
             if reward is None:
                 reward, rmetrics = m.intrinsic_reward(batch)
@@ -214,6 +203,25 @@ class DDPGAgent:
         metrics.update(critic_loss=critic_loss.detach(), actor_loss=actor_loss.detach(),
                        critic_q1=q1.detach().mean(), critic_target_q=target.mean(), batch_reward=reward.mean())
         return metrics
+
+    def step_method(self, batch: Dict[str, Tensor], metrics: dict, checks: List[Tensor], also=()) -> Optional[Tensor]:
+        """Step 1 of the update: the method's losses, one round per batch of `method.loss_batches`, each
+        loss stepped by its group's Adam and by the optimisers in `also` (DrQ: the encoder's, where the
+        method trains it). -> the reward the method took before its step, or None."""
+        reward = None
+        for part in self.method.loss_batches(batch):
+            losses, mmetrics, reward = self.method.losses(part)
+            metrics.update(mmetrics)
+            for g, loss in losses.items():
+                opts = [self.optims[f"method/{g}"], *also]
+                for opt in opts:
+                    opt.zero_grad(set_to_none=True)
+                loss.backward()
+                for opt in opts:
+                    opt.step()
+                metrics[f"{g}_loss"] = loss.detach()
+                checks.append(loss.detach())
+        return reward
 
     # ---- checkpoints and the hand-over ---------------------------------------------------------------
     def state_dict(self) -> Dict[str, Any]:

@@ -171,21 +171,7 @@ class DrQAgent(DDPGAgent):
         if "his_obs" in batch:
             feats["his_obs"] = self._encode_history(batch["his_obs"])
         self._method_feats = feats
-        reward = None
-        for part in m.loss_batches(feats):
-            losses, mmetrics, reward = m.losses(part)
-            metrics.update(mmetrics)
-            for g, loss in losses.items():
-                opt = self.optims[f"method/{g}"]
-                opt.zero_grad(set_to_none=True)
-                if grad:
-                    self.optims["encoder"].zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                if grad:
-                    self.optims["encoder"].step()
-                metrics[f"{g}_loss"] = loss.detach()
-                checks.append(loss.detach())
+        reward = self.step_method(feats, metrics, checks, also=[self.optims["encoder"]] if grad else [])
         if grad:   # the features the reward reads carry no graph
             feats["obs"] = feats["obs"].detach()
         return reward
