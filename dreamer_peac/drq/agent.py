@@ -4,7 +4,7 @@ It is a `DDPGAgent` for everything the model-free family shares: the replay's n-
 frame stacking), the shards, the method contract (`ddpg.method.StateMethod`), the checkpoint, the evaluation
 calls and the hand-over. What differs is acting and the update (robosuite-drq-facts.md section 1.4):
 
-update(batch), with x = stacked frames (B,C,S,S), aug = random_shift (one draw per view), enc = the encoder:
+update(batch), with x = stacked frames (B,3k,P,P) (dreamer_peac/SHAPES.md), aug = random_shift (one draw per view), enc = the encoder:
     0. the method (pre-training; fine-tuning where it keeps training) on encoder features: obs = enc(aug(x)),
        next_obs = enc(aug(x')) and each history frame enc(stack) un-augmented (no grad). Where the method's
        `encoder_grad` is set (ICM, as URLB's pixel agents step their encoder_opt with the module) its loss
@@ -112,7 +112,7 @@ class DrQAgent(DDPGAgent):
         return dict(method=self.method.init_policy_state(batch_size, self.device), frames=None)
 
     def stack_frames(self, frame: Tensor, first: Tensor, frames: Optional[Tensor]) -> Tensor:
-        """frame (B,c,S,S), first (B,) bool, frames (B,k c,S,S) or None -> the new stack, oldest frame first;
+        """frame (B,3,P,P), first (B,) bool, frames (B,3k,P,P) or None -> the new stack, oldest frame first;
         where `first` (or at the start) the frame is repeated k times."""
         fresh = frame.repeat(1, self.stack, 1, 1)
         if frames is None:
@@ -122,7 +122,7 @@ class DrQAgent(DDPGAgent):
 
     @torch.no_grad()
     def policy(self, obs: Dict[str, Tensor], state: Optional[Dict[str, Any]] = None, mode: str = "explore"):
-        """obs: image (B,c,S,S) uint8, is_first (B,), embodiment_id (B,) (unused) -> ({"action": (B,A)}, state)."""
+        """obs: image (B,3,P,P) uint8, is_first (B,), embodiment_id (B,) (unused) -> ({"action": (B,A)}, state)."""
         if mode not in ("explore", "eval", "random"):
             raise ValueError(f"mode={mode!r} is not one of explore|eval|random")
         x = obs[self.obs_key].to(self.device)
@@ -153,7 +153,7 @@ class DrQAgent(DDPGAgent):
                     eps_actor=torch.randn(batch_size, a, device=dev))
 
     def _encode_history(self, his: Tensor) -> Tensor:
-        """his (B,H,C,S,S) -> (B,H,R), un-augmented, no grad."""
+        """his (B,H,3k,P,P) -> (B,H,R), un-augmented, no grad."""
         with torch.no_grad():
             return self.encoder(his.flatten(0, 1)).view(his.shape[0], his.shape[1], -1)
 
@@ -183,7 +183,7 @@ class DrQAgent(DDPGAgent):
         pretrain = self.cfg.phase == "pretrain"
         if pretrain and "reward" in batch:
             raise ValueError("phase=pretrain batches must not carry an env reward")
-        obs, next_obs = batch["obs"].float(), batch["next_obs"].float()       # (B,C,S,S) in [0, 255]
+        obs, next_obs = batch["obs"].float(), batch["next_obs"].float()       # (B,3k,P,P) in [0, 255]
         n = noise if noise is not None else self.draw_noise(obs.shape[0])
         obs_aug = random_shift(obs, pad, n["shift_obs"])
         next_aug = random_shift(next_obs, pad, n["shift_next"])
@@ -265,10 +265,10 @@ class DrQAgent(DDPGAgent):
 
     @torch.no_grad()
     def features(self, batch: Dict[str, Tensor]) -> Tensor:
-        """Frames (B,T,c,S,S) -> the critic trunk's features (B,T,feature_dim) of each step's stack (the
+        """Frames (B,T,3,P,P) -> the critic trunk's features (B,T,feature_dim) of each step's stack (the
         frames t-k+1 .. t of the sequence, clamped at its start), for t-SNE."""
         x = batch[self.obs_key].to(self.device)
         b, t = x.shape[:2]
         idx = (torch.arange(t, device=x.device)[:, None] - torch.arange(self.stack - 1, -1, -1, device=x.device)).clamp(min=0)
-        stacks = x[:, idx].flatten(2, 3)                                     # (B,T,k c,S,S)
+        stacks = x[:, idx].flatten(2, 3)                                     # (B,T,3k,P,P)
         return self.critic.trunk(self.encoder(stacks.flatten(0, 1))).view(b, t, -1)

@@ -1,16 +1,16 @@
 """The pixel parts of DrQ (facts: RL-ViGen algos/drq.py; robosuite-drq-facts.md sections 1.2-1.5).
 
-Shapes (dreamer_peac/SHAPES.md): B batch, C = 3 * frame_stack channels, S image side, R the encoder's
-output size, A action dims, W width (ddpg.hidden).
+Shapes (dreamer_peac/SHAPES.md, model-free table): B batch, k frames per stack (3k channels), P frame side,
+R the encoder's output size, A action dims, W width (ddpg.hidden).
 
-    Encoder:  uint8-valued (B,C,S,S) -> x / 255 - 0.5 -> 4 x [Conv 3x3, ReLU], strides 2,1,1,1, no padding,
-              `conv_channels` each -> flatten (B,R), R = ch * s^2 with s = (S - 3) // 2 + 1 - 6 (84 -> 35,
+    Encoder:  uint8-valued (B,3k,P,P) -> x / 255 - 0.5 -> 4 x [Conv 3x3, ReLU], strides 2,1,1,1, no padding,
+              `conv_channels` each -> flatten (B,R), R = ch * s^2 with s = (P - 3) // 2 + 1 - 6 (84 -> 35,
               R = 39200; RL-ViGen hard-codes that 84x84 size, drq.py:53). No projection: the critic's trunk
               holds the only Linear -> LayerNorm -> tanh (to drq.feature_dim).
     Actor:    (B,R) -> MLP [Linear R->W, ReLU] x layers -> Linear W->2A -> (mu, log_std);
               log_std = lo + (hi - lo) (tanh(log_std) + 1) / 2 ; the policy is tanh(Normal(mu, exp(log_std)))
               (no LayerNorm trunk: the actor reads the raw conv features, drq.py:131-156); its mean is tanh(mu).
-    Shift:    replicate-pad by `pad`, then crop S x S at an integer offset (dx, dy) in [0, 2 pad] drawn per
+    Shift:    replicate-pad by `pad`, then crop P x P at an integer offset (dx, dy) in [0, 2 pad] drawn per
               sample; the same offset for every channel of a sample (drq.py:14-45, there with grid_sample,
               which at integer offsets reads the same pixels).
 Init: Linear orthogonal (gain 1), Conv orthogonal (gain calculate_gain('relu')), zero biases (utils.py:52-61).
@@ -49,7 +49,7 @@ class Encoder(nn.Module):
         orthogonal_init(self)
 
     def forward(self, obs: Tensor) -> Tensor:
-        """obs (B,C,S,S) with values in [0, 255] (uint8 or float) -> (B,R)."""
+        """obs (B,3k,P,P) with values in [0, 255] (uint8 or float) -> (B,R)."""
         h = self.convnet(obs.float() / 255.0 - 0.5)
         return h.flatten(1)
 
@@ -60,7 +60,7 @@ def draw_shifts(n: int, pad: int, device=None) -> Tensor:
 
 
 def random_shift(x: Tensor, pad: int, shifts: Optional[Tensor] = None) -> Tensor:
-    """x (B,C,S,S) float -> (B,C,S,S): replicate-padded by `pad`, cropped at `shifts` (B,2) = (dx, dy)
+    """x (B,c,P,P) float -> (B,c,P,P): replicate-padded by `pad`, cropped at `shifts` (B,2) = (dx, dy)
     (drawn when None). Output pixel (i, j) of sample b is padded[b, :, i + dy_b, j + dx_b]."""
     n, c, h, w = x.shape
     if h != w:
@@ -72,7 +72,7 @@ def random_shift(x: Tensor, pad: int, shifts: Optional[Tensor] = None) -> Tensor
     padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
     ar = torch.arange(h, device=x.device)
     rows = (ar[None, :] + shifts[:, 1:2].to(x.device)).view(n, 1, h, 1).expand(n, c, h, w + 2 * pad)
-    out = padded.gather(2, rows)                                              # (B,C,S,S+2p)
+    out = padded.gather(2, rows)                                              # (B,c,P,P+2 pad)
     cols = (ar[None, :] + shifts[:, 0:1].to(x.device)).view(n, 1, 1, w).expand(n, c, h, w)
     return out.gather(3, cols)
 
