@@ -474,6 +474,13 @@ def validate(cfg: Config) -> None:
                               f"({cfg.drq.log_std_max})")
         if cfg.env.image_size < 16:
             raise ConfigError(f"backbone=drq needs env.image_size >= 16 (the paper's 84), got {cfg.env.image_size}")
+    if cfg.backbone in ("ddpg", "drq"):
+        if cfg.train.compile:
+            raise ConfigError(f"train.compile compiles the Dreamer's update; backbone={cfg.backbone} runs eager "
+                              f"(drop train.compile=true)")
+        if cfg.train.precision in ("bf16", "fp16"):
+            raise ConfigError(f"backbone={cfg.backbone} trains in fp32, as its official code; "
+                              f"train.precision={cfg.train.precision} is not supported (use auto or fp32)")
     if get_key(cfg, "train.random_frames") < 0:
         raise ConfigError(f"train.random_frames must be >= 0, got {cfg.train.random_frames}")
     if cfg.phase == "finetune" and not cfg.snapshot:

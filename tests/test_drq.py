@@ -234,6 +234,10 @@ def test_methods_on_drq_and_refusals():
         load_config(["backbone=drq", "drq.log_std_min=3"])
     with pytest.raises(ConfigError, match="Key 'nope'"):
         load_config(["backbone=drq", "drq.nope=1"])
+    with pytest.raises(ConfigError, match="fp32"):
+        load_config(["backbone=drq", "train.precision=bf16"])
+    with pytest.raises(ConfigError, match="train.compile"):
+        load_config(["backbone=ddpg", "train.compile=true"])
     cfg = load_config(["backbone=drq"])
     assert (cfg.env.image_size, cfg.env.action_repeat, cfg.ddpg.nstep, cfg.train.batch_size,
             cfg.train.train_every, cfg.train.random_frames, cfg.train.seed_frames) == (84, 1, 1, 256, 2, 2000, 4000)
