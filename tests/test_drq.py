@@ -252,7 +252,7 @@ def test_robosuite_pretrain_finetune_eval(tmp_path, method):
     from dreamer_peac.cli import main
 
     common = ["backbone=drq", "preset=tiny", "env.suite=robosuite_lift", "env.episode_frames=20",
-              "logger.progress=false", "logger.tensorboard=false", "train.log_every=80"]
+              "logger.progress=false", "logger.tensorboard=false", "train.log_every=80", "train.eval_episodes=1"]
     pre = tmp_path / "pre"
     assert main(["pretrain", *common, f"method={method}", "train.frames=200", "train.seed_frames=100",
                  "train.random_frames=40", "train.eval_every=0", "train.snapshot_frames=[200]",
