@@ -22,6 +22,8 @@ from typing import Any, List, Optional, Sequence, Tuple
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from .backbones import BACKBONES
+
 def _config_dir() -> Path:
     """The YAML presets: `dreamer_peac/configs/` in an installed wheel (setup.py maps the repository's
     configs/ there), else `configs/` at the repository root (a checkout or an editable install)."""
@@ -342,8 +344,8 @@ SHAPE_KEYS = (
     "model.head_units", "model.discount_head", "method.name", "method.num_skills", "method.disc_units",
     "method.skill_units", "method.diayn_units", "method.diayn_finetune", "protocol.variant",
     "method.baseline_units", "method.rnd_rep_dim", "method.p2e_models", "method.choreo_code_dim",
-    "env.suite", "env.image_size", "env.obs_state", "env.osc_frame", "env.two_arm_layout", "phase", "backbone", "ddpg.hidden", "ddpg.history",
-    "ddpg.context_hidden", "ddpg.nstep", "drq.feature_dim", "drq.frame_stack", "drq.conv_channels",
+    "env.suite", "env.image_size", "env.obs_state", "env.osc_frame", "env.two_arm_layout", "phase", "backbone",
+    "ddpg.hidden", "ddpg.history", "ddpg.context_hidden", "ddpg.nstep", "drq.feature_dim", "drq.frame_stack", "drq.conv_channels",
     "drq.actor_layers", "drq.critic_layers",
 )
 
@@ -393,8 +395,8 @@ def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Co
     preset = kv.pop("preset", None)
     method = kv.pop("method", None) or kv.get("method.name")
     backbone = kv.get("backbone") or (base.backbone if base is not None else "dreamer")
-    if backbone not in ("dreamer", "ddpg", "drq"):
-        raise ConfigError(f"backbone={backbone!r} is not one of ['dreamer', 'ddpg', 'drq']")
+    if backbone not in BACKBONES:
+        raise ConfigError(f"backbone={backbone!r} is not one of {list(BACKBONES)}")
     # a backbone other than the Dreamer keeps its presets under configs/<backbone>/: backbone.yaml (its
     # schedule), preset/<name>.yaml (sizes), method/<name>.yaml (a method's settings on that backbone)
     sub = "" if backbone == "dreamer" else f"{backbone}/"
@@ -439,7 +441,7 @@ def validate(cfg: Config) -> None:
         "method.cic_knn_norm": ("var", "mean"),
         "ddpg.skill_record": ("official", "acted"),
         "protocol.variant": ("official", "symmetric", "corrected"),
-        "backbone": ("dreamer", "ddpg", "drq"),
+        "backbone": BACKBONES,
         "env.osc_frame": ("base", "world"),
         "env.two_arm_layout": ("parallel", "opposed"),
     }
@@ -452,35 +454,32 @@ def validate(cfg: Config) -> None:
     for key in positive:
         if get_key(cfg, key) <= 0:
             raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
-    if cfg.backbone == "ddpg":
-        if cfg.model.obs != "state":
+    if cfg.backbone in ("ddpg", "drq"):   # the model-free family: its shared settings are the ddpg.* keys
+        if cfg.backbone == "ddpg" and cfg.model.obs != "state":
             raise ConfigError("backbone=ddpg learns from the state vector: model.obs must be 'state'")
-        for key in ("ddpg.hidden", "ddpg.nstep", "ddpg.shards"):
-            if get_key(cfg, key) <= 0:
-                raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
-        if get_key(cfg, "ddpg.history") < 0:
-            raise ConfigError(f"ddpg.history must be >= 0, got {cfg.ddpg.history}")
-    if cfg.backbone == "drq":
-        if cfg.model.obs != "pixels":
+        if cfg.backbone == "drq" and cfg.model.obs != "pixels":
             raise ConfigError("backbone=drq learns from pixels: model.obs must be 'pixels'")
-        for key in ("ddpg.hidden", "ddpg.nstep", "ddpg.shards", "drq.feature_dim", "drq.frame_stack",
-                    "drq.conv_channels", "drq.init_temperature"):
+        positive = ("ddpg.hidden", "ddpg.nstep", "ddpg.shards")
+        if cfg.backbone == "drq":
+            positive += ("drq.feature_dim", "drq.frame_stack", "drq.conv_channels", "drq.init_temperature")
+        for key in positive:
             if get_key(cfg, key) <= 0:
                 raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
-        if cfg.drq.pad < 0 or cfg.ddpg.history < 0:
-            raise ConfigError("drq.pad and ddpg.history must be >= 0")
-        if not cfg.drq.log_std_min < cfg.drq.log_std_max:
-            raise ConfigError(f"drq.log_std_min ({cfg.drq.log_std_min}) must be below drq.log_std_max "
-                              f"({cfg.drq.log_std_max})")
-        if cfg.env.image_size < 16:
-            raise ConfigError(f"backbone=drq needs env.image_size >= 16 (the paper's 84), got {cfg.env.image_size}")
-    if cfg.backbone in ("ddpg", "drq"):
+        for key in ("ddpg.history", "drq.pad"):
+            if get_key(cfg, key) < 0:
+                raise ConfigError(f"{key} must be >= 0, got {get_key(cfg, key)}")
         if cfg.train.compile:
             raise ConfigError(f"train.compile compiles the Dreamer's update; backbone={cfg.backbone} runs eager "
                               f"(drop train.compile=true)")
         if cfg.train.precision in ("bf16", "fp16"):
             raise ConfigError(f"backbone={cfg.backbone} trains in fp32, as its official code; "
                               f"train.precision={cfg.train.precision} is not supported (use auto or fp32)")
+    if cfg.backbone == "drq":
+        if not cfg.drq.log_std_min < cfg.drq.log_std_max:
+            raise ConfigError(f"drq.log_std_min ({cfg.drq.log_std_min}) must be below drq.log_std_max "
+                              f"({cfg.drq.log_std_max})")
+        if cfg.env.image_size < 16:
+            raise ConfigError(f"backbone=drq needs env.image_size >= 16 (the paper's 84), got {cfg.env.image_size}")
     if get_key(cfg, "train.random_frames") < 0:
         raise ConfigError(f"train.random_frames must be >= 0, got {cfg.train.random_frames}")
     if cfg.phase == "finetune" and not cfg.snapshot:

@@ -234,12 +234,16 @@ class DDPGAgent:
         self.updates = int(sd["updates"])
         self._loads += 1
 
+    def transfer_modules(self) -> List[str]:
+        """The modules fine-tuning copies: `method.transfer_modules()` (DrQ adds its encoder)."""
+        return list(self.method.transfer_modules())
+
     def load_pretrained(self, snapshot_state: Dict[str, Any]) -> List[str]:
-        """Copy `method.transfer_modules()` (the actor and the critic trunk by default) from a pre-training
+        """Copy `transfer_modules()` (the actor and the critic trunk by default) from a pre-training
         snapshot. The Q heads, the critic target (not re-synced: it keeps its own fresh weights and meets
         the copied trunk only through the Polyak updates, CEURL ddpg.py:176-178 vs 199-204), the
         optimisers and every method module stay fresh. -> the copied module names."""
-        copied = copy_modules(self.nets, snapshot_state, self.method.transfer_modules(), self.method.name)
+        copied = copy_modules(self.nets, snapshot_state, self.transfer_modules(), self.method.name)
         self._loads += 1
         return copied
 

@@ -8,8 +8,9 @@ update(batch), with x = stacked frames (B,3k,P,P) (dreamer_peac/SHAPES.md), aug 
     0. the method (pre-training; fine-tuning where it keeps training) on encoder features: obs = enc(aug(x)),
        next_obs = enc(aug(x')) and each history frame enc(stack) un-augmented (no grad). Where the method's
        `encoder_grad` is set (ICM, as URLB's pixel agents step their encoder_opt with the module) its loss
-       reaches the encoder and the encoder's Adam steps after the method's; otherwise the features are
-       detached. Its intrinsic reward r replaces the extrinsic one in pre-training.
+       reaches the encoder and the encoder's Adam steps after the method's, before the critic encodes;
+       otherwise the method reads the critic's own f_a and f'_a below, detached (the encoder is the same).
+       Its intrinsic reward r replaces the extrinsic one in pre-training.
     1. critic: with f = enc(x), f_a = enc(aug(x)) (grad) and f' = enc(x'), f'_a = enc(aug(x')) (no grad; the
        ONLINE encoder, there is no target encoder):
          y = mean over v in {f', f'_a} of  r + discount (min(Q1', Q2')(v, a'_v) - alpha log pi(a'_v | v)),
@@ -31,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..backbones import NonFiniteLossError, copy_modules
+from ..backbones import NonFiniteLossError
 from ..ddpg.agent import DDPGAgent
 from ..ddpg.nets import Critic
 from .nets import Actor, Encoder, dist_mean, draw_shifts, random_shift
@@ -157,24 +158,12 @@ class DrQAgent(DDPGAgent):
         with torch.no_grad():
             return self.encoder(his.flatten(0, 1)).view(his.shape[0], his.shape[1], -1)
 
-    def _method_step(self, batch: Dict[str, Tensor], obs_aug: Tensor, next_aug: Tensor, metrics: dict,
-                     checks: List[Tensor]) -> Optional[Tensor]:
-        """Step 0 of the update: the method's losses and Adam steps on encoder features -> its reward taken
-        before the step (PEAC) or None."""
-        m = self.method
-        grad = bool(getattr(m, "encoder_grad", False))
-        feats = dict(batch)
-        with torch.set_grad_enabled(grad):
-            feats["obs"] = self.encoder(obs_aug)
-        with torch.no_grad():
-            feats["next_obs"] = self.encoder(next_aug)
+    def _method_inputs(self, batch: Dict[str, Tensor], obs_feat: Tensor, next_feat: Tensor) -> Dict[str, Tensor]:
+        """The method's batch: encoder features in place of the obs, next_obs and history stacks."""
+        feats = {**batch, "obs": obs_feat, "next_obs": next_feat}
         if "his_obs" in batch:
             feats["his_obs"] = self._encode_history(batch["his_obs"])
-        self._method_feats = feats
-        reward = self.step_method(feats, metrics, checks, also=[self.optims["encoder"]] if grad else [])
-        if grad:   # the features the reward reads carry no graph
-            feats["obs"] = feats["obs"].detach()
-        return reward
+        return feats
 
     def update(self, batch: Dict[str, Tensor], noise: Optional[Dict[str, Tensor]] = None) -> Dict[str, Tensor]:
         """One update (module docstring). `noise`: draw_noise's dict, drawn here when not given."""
@@ -190,24 +179,31 @@ class DrQAgent(DDPGAgent):
         m.prepare_update(batch, self)
         metrics: Dict[str, Tensor] = {}
         checks: List[Tensor] = []
-        reward = None
-        if m.trains_now:
-            reward = self._method_step(batch, obs_aug, next_aug, metrics, checks)
+        reward, feats = None, None
+        if m.trains_now and m.encoder_grad:   # its loss trains the encoder: its own encodings, stepped first
+            with torch.no_grad():
+                next_feat = self.encoder(next_aug)
+            feats = self._method_inputs(batch, self.encoder(obs_aug), next_feat)
+            reward = self.step_method(feats, metrics, checks, also=[self.optims["encoder"]])
+            feats["obs"] = feats["obs"].detach()   # the reward reads them without a graph
+        f, f_aug = self.encoder(obs), self.encoder(obs_aug)
+        with torch.no_grad():
+            f_next, f_next_aug = self.encoder(next_obs), self.encoder(next_aug)
+        if m.trains_now and not m.encoder_grad:   # the encoder stays as it is: the critic's encodings, detached
+            feats = self._method_inputs(batch, f_aug.detach(), f_next_aug)
+            reward = self.step_method(feats, metrics, checks)
         if pretrain:
             if reward is None:
-                reward, rmetrics = m.intrinsic_reward(self._method_feats)
+                reward, rmetrics = m.intrinsic_reward(feats)
                 metrics.update(rmetrics)
             reward = reward.detach()
             metrics["intrinsic_reward"] = reward.mean()
         else:
             reward = batch["reward"]
-        self._method_feats = None
         r, disc = reward[:, None], batch["discount"][:, None]
 
-        f, f_aug = self.encoder(obs), self.encoder(obs_aug)
         alpha = self.alpha()
         with torch.no_grad():
-            f_next, f_next_aug = self.encoder(next_obs), self.encoder(next_aug)
             ys = []
             for view, eps in ((f_next, n["eps_next"]), (f_next_aug, n["eps_next_aug"])):
                 a_next, logp = sample_with_logp(self.actor(view), eps)
@@ -253,15 +249,9 @@ class DrQAgent(DDPGAgent):
 
     # ---- the hand-over and features --------------------------------------------------------------------
     def transfer_modules(self) -> List[str]:
-        """The encoder, then the method's choice (the actor and the critic trunk, as CEURL init_from)."""
+        """The encoder, then the method's choice (the actor and the critic trunk, as CEURL init_from); the Q
+        heads, the critic target, the temperature, the optimisers and every method module stay fresh."""
         return ["encoder"] + list(self.method.transfer_modules())
-
-    def load_pretrained(self, snapshot_state: Dict[str, Any]) -> List[str]:
-        """Copy the encoder, the actor and the critic trunk from a pre-training snapshot; the Q heads, the
-        critic target, the temperature, the optimisers and every method module stay fresh."""
-        copied = copy_modules(self.nets, snapshot_state, self.transfer_modules(), self.method.name)
-        self._loads += 1
-        return copied
 
     @torch.no_grad()
     def features(self, batch: Dict[str, Tensor]) -> Tensor:
