@@ -238,7 +238,7 @@ def update_speed(preset: str, batch: int, length: int, precision: str, compile_:
     import numpy as np
     import torch
 
-    from dreamer_peac.agent import Agent
+    from dreamer_peac.backbones.dreamer.agent import Agent
     from dreamer_peac.config import load_config
 
     device = torch.device(device_name)

@@ -53,7 +53,8 @@ for p in (REPO, REPO / "benchmarks"):
         sys.path.insert(0, str(p))
 
 from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.methods import aps, choreo, cic, icm, lsd, make_method, plan2explore, rnd, urlb  # noqa: E402
+from dreamer_peac.methods import aps, choreo, cic, icm, lsd, plan2explore, rnd, urlb  # noqa: E402
+from dreamer_peac.backbones.dreamer.method_table import make_method  # noqa: E402
 from parity_official import load_official  # noqa: E402
 
 TOL = 1e-4

@@ -6,7 +6,7 @@
 For each method, fp32 on CPU, one thread, deterministic algorithms:
 1. the official agent (benchmarks/official_state.py: its DDPGAgent / PEACAgent built from its own yaml,
    paper sizes by default: width 1024, batch 1024, walker 24-dim states, 6 actions, 5 embodiments,
-   history 10) and ours (dreamer_peac.ddpg.agent.DDPGAgent from dreamer_peac.config with the same sizes)
+   history 10) and ours (dreamer_peac.backbones.ddpg.agent.DDPGAgent from dreamer_peac.config with the same sizes)
    are built; every official weight (the critic target included) is copied into ours through NAME_MAP,
    which fails loudly if a parameter of either side is left without a counterpart or a shape differs;
 2. one batch is fed to both, in each side's layout (ours: a dict with (B,) reward / discount / id; the
@@ -46,7 +46,7 @@ for p in (str(REPO), str(REPO / "benchmarks")):
 
 import official_state as O  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.ddpg.agent import DDPGAgent  # noqa: E402
+from dreamer_peac.backbones.ddpg.agent import DDPGAgent  # noqa: E402
 
 Tensor = torch.Tensor
 METHODS = ("ddpg", "peac", "peac_finetune")
@@ -161,7 +161,7 @@ def copy_official_into_ours(off_agent, ours: DDPGAgent, method: str) -> None:
 # The batch and the noise
 # ---------------------------------------------------------------------------------------------------
 def make_batch(method: str, s: Sizes, seed: int = 0) -> Dict[str, Tensor]:
-    """Our batch layout (dreamer_peac/ddpg/method.py): o_t, a_t, o_{t+3}, gamma^3, the true id, and for
+    """Our batch layout (dreamer_peac/backbones/ddpg/method.py): o_t, a_t, o_{t+3}, gamma^3, the true id, and for
     PEAC the 10 previous (obs, action) pairs; an n-step extrinsic reward unless pre-training."""
     g = torch.Generator().manual_seed(seed)
     B, D, A = s.batch, s.obs_dim, s.act_dim

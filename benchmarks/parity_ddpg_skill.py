@@ -53,7 +53,7 @@ for p in (str(REPO), str(REPO / "benchmarks")):
 import official_state as O  # noqa: E402
 import parity_ddpg as P  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.ddpg.agent import DDPGAgent  # noqa: E402
+from dreamer_peac.backbones.ddpg.agent import DDPGAgent  # noqa: E402
 
 Tensor = torch.Tensor
 Row = P.Row

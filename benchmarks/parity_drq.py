@@ -90,9 +90,9 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from dreamer_peac.backbones import make_agent  # noqa: E402
+from dreamer_peac.backbones.registry import make_agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.drq.nets import random_shift  # noqa: E402
+from dreamer_peac.backbones.drq.nets import random_shift  # noqa: E402
 
 Tensor = torch.Tensor
 TOL = 1e-5
@@ -600,8 +600,8 @@ def logprob_grad_rows() -> List[Row]:
 
 def _logprob_grad(ns, dtype) -> Tuple[float, float]:
     import torch.distributions.normal as normal_mod
-    from dreamer_peac.drq.agent import sample_with_logp
-    from dreamer_peac.drq.nets import squashed_normal
+    from dreamer_peac.backbones.drq.agent import sample_with_logp
+    from dreamer_peac.backbones.drq.nets import squashed_normal
     g = torch.Generator().manual_seed(0)
     mu0 = torch.randn(256, ACT, generator=g, dtype=dtype)
     ls0 = torch.rand(256, ACT, generator=g, dtype=dtype) * 2 - 1

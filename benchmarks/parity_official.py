@@ -15,7 +15,7 @@ For each method (dreamer, lbs, peac_lbs, diayn, peac_diayn), at the `small` pres
    samples use the same standard-normal noise eps_t (queued, one draw per imagined step, shape-checked),
    and the imagined skills are the same one-hot draws;
 3. the official optimisers are replaced by recorders, so its own `agent.update(data)` runs end to end
-   from ONE parameter snapshot (as ours does, dreamer_peac/agent.py) and hands us each loss and the
+   from ONE parameter snapshot (as ours does, dreamer_peac/backbones/dreamer/agent.py) and hands us each loss and the
    actor's gradient instead of stepping. Ours runs `Agent._losses(batch)`, the code path of `update`.
 4. each quantity is compared as rel_err = max|ours - official| / max(max|official|, 1e-12) (the error
    relative to the quantity's scale; element-wise ratios explode near zero).
@@ -46,12 +46,12 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from dreamer_peac import behavior as our_behavior  # noqa: E402
-from dreamer_peac.agent import Agent  # noqa: E402
+from dreamer_peac.backbones.dreamer.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
 from dreamer_peac.methods import diayn as our_diayn  # noqa: E402
 from dreamer_peac.methods import peac as our_peac  # noqa: E402
 from dreamer_peac import nets as our_nets  # noqa: E402
-from dreamer_peac.nets import rssm as our_rssm  # noqa: E402
+from dreamer_peac.backbones.dreamer.nets import rssm as our_rssm  # noqa: E402
 
 METHODS = ("dreamer", "lbs", "peac_lbs", "diayn", "peac_diayn")
 TOL = 1e-4

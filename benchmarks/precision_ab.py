@@ -31,9 +31,9 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from dreamer_peac.agent import Agent  # noqa: E402
+from dreamer_peac.backbones.dreamer.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.nets import heads  # noqa: E402
+from dreamer_peac.backbones.dreamer.nets import heads  # noqa: E402
 from dreamer_peac.precision import cpu_has_native_bf16, resolve_precision  # noqa: E402
 
 STAND_ID = 2          # walker_mass "mass_1.0"

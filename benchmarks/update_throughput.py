@@ -44,7 +44,7 @@ for p in (str(REPO), str(REPO / "benchmarks")):
     if p not in sys.path:
         sys.path.insert(0, p)
 
-from dreamer_peac.agent import Agent  # noqa: E402
+from dreamer_peac.backbones.dreamer.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
 
 A, N, STATE_DIM = 6, 4, 24

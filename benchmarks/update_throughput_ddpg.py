@@ -6,7 +6,7 @@
 
 Paper size (configs/agent/ddpg.yaml, peac.yaml): width 1024, batch 1024, walker states (24 dims), 6
 actions, 5 embodiments, PEAC history 10; fp32 on CPU, one thread (--threads to change), both sides in
-one process. Our side: dreamer_peac.ddpg.agent.DDPGAgent.update(batch) (method=ddpg phase=train, and
+one process. Our side: dreamer_peac.backbones.ddpg.agent.DDPGAgent.update(batch) (method=ddpg phase=train, and
 method=peac phase=pretrain); the official side: its own `update(replay_iter, step)` (use_tb off, as its
 pretrain.yaml) fed one prepared batch through an iterator (benchmarks/official_state.py), so neither side
 times its replay sampler. Both draw their exploration noise from torch's RNG and step their real Adam

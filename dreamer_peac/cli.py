@@ -198,7 +198,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if argv and argv[0] == "report":  # the report has its own argparse
         return _guard(lambda: cmd_report(argv[1:]))
     if argv[:1] == ["methods"]:
-        from .methods import describe_methods
+        from .backbones.registry import describe_methods
         print("\n".join(describe_methods()))
         return 0
     args = build_parser().parse_args(argv)

@@ -22,7 +22,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from .backbones import BACKBONES
+from .backbones import registry
 
 def _config_dir() -> Path:
     """The YAML presets: `dreamer_peac/configs/` in an installed wheel (setup.py maps the repository's
@@ -275,7 +275,7 @@ class DDPGConfig:
     context_hidden: int = 0          # PEAC GRU width; 0 = hidden (peac.py:12-31)
     skill_record: str = "official"   # the skill replay stores at o_t: "official" (the one before this step's
                                      # redraw, as the official pairs them, replay_buffer.py:162-166) |
-                                     # "acted" (the one that chose a_t); see ddpg/method.py SkillState
+                                     # "acted" (the one that chose a_t); see backbones/ddpg/method.py SkillState
 
 
 @dataclass
@@ -320,9 +320,9 @@ class ProtocolConfig:
 @dataclass
 class Config:
     phase: str = "train"             # train (extrinsic reward) | pretrain (reward-free) | finetune
-    backbone: str = "dreamer"        # dreamer (DreamerV2 from pixels) | ddpg (state-based DDPG) | drq (DrQ
+    backbone: str = registry.DEFAULT  # dreamer (DreamerV2 from pixels) | ddpg (state-based DDPG) | drq (DrQ
                                      # from stacked pixels, the paper's Robosuite backbone); see
-                                     # dreamer_peac/backbones.py
+                                     # dreamer_peac/backbones/registry.py
     preset: str = "paper"            # model size preset: paper | small
     run_dir: str = ""                # default: runs/<phase>-<method>-<suite>-<task>-s<seed>
     seed: int = 0
@@ -394,22 +394,25 @@ def load_config(overrides: Sequence[str] = (), base: Optional[Any] = None) -> Co
     kv = dict(o.split("=", 1) for o in overrides)
     preset = kv.pop("preset", None)
     method = kv.pop("method", None) or kv.get("method.name")
-    backbone = kv.get("backbone") or (base.backbone if base is not None else "dreamer")
-    if backbone not in BACKBONES:
-        raise ConfigError(f"backbone={backbone!r} is not one of {list(BACKBONES)}")
-    # a backbone other than the Dreamer keeps its presets under configs/<backbone>/: backbone.yaml (its
-    # schedule), preset/<name>.yaml (sizes), method/<name>.yaml (a method's settings on that backbone)
-    sub = "" if backbone == "dreamer" else f"{backbone}/"
+    backbone = kv.get("backbone") or (base.backbone if base is not None else registry.DEFAULT)
+    if backbone not in registry.names():
+        raise ConfigError(f"backbone={backbone!r} is not one of {list(registry.names())}")
+    # a backbone with a config folder of its own (the registry's config_dir) keeps its presets under
+    # configs/<config_dir>/: backbone.yaml (its schedule), preset/<name>.yaml (sizes), method/<name>.yaml
+    # (a method's settings on that backbone); config_dir "" reads configs/preset and configs/method;
+    # config_dir None: a backbone without presets (the dataclass defaults, the suite's and the overrides)
+    folder = registry.get(backbone).config_dir
+    sub = f"{folder}/" if folder else ""
     layers = []
     if sub and base is None:
         layers.append((sub.rstrip("/"), "backbone"))
-    if preset is not None or base is None:
+    if folder is not None and (preset is not None or base is None):
         layers.append((sub + "preset", preset or "paper"))
     suite = kv.get("env.suite")
     if suite is not None and (CONFIG_DIR / "suite" / f"{suite}.yaml").exists():
         layers.append(("suite", suite))  # suite defaults (robosuite: its own horizon and action repeat)
     if method is not None:
-        if not sub or (CONFIG_DIR / sub / "method" / f"{method}.yaml").exists():
+        if folder == "" or (folder and (CONFIG_DIR / sub / "method" / f"{method}.yaml").exists()):
             layers.append((sub + "method", method))
         else:
             kv["method.name"] = method
@@ -441,7 +444,7 @@ def validate(cfg: Config) -> None:
         "method.cic_knn_norm": ("var", "mean"),
         "ddpg.skill_record": ("official", "acted"),
         "protocol.variant": ("official", "symmetric", "corrected"),
-        "backbone": BACKBONES,
+        "backbone": registry.names(),
         "env.osc_frame": ("base", "world"),
         "env.two_arm_layout": ("parallel", "opposed"),
     }
@@ -454,32 +457,18 @@ def validate(cfg: Config) -> None:
     for key in positive:
         if get_key(cfg, key) <= 0:
             raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
-    if cfg.backbone in ("ddpg", "drq"):   # the model-free family: its shared settings are the ddpg.* keys
-        if cfg.backbone == "ddpg" and cfg.model.obs != "state":
-            raise ConfigError("backbone=ddpg learns from the state vector: model.obs must be 'state'")
-        if cfg.backbone == "drq" and cfg.model.obs != "pixels":
-            raise ConfigError("backbone=drq learns from pixels: model.obs must be 'pixels'")
-        positive = ("ddpg.hidden", "ddpg.nstep", "ddpg.shards")
-        if cfg.backbone == "drq":
-            positive += ("drq.feature_dim", "drq.frame_stack", "drq.conv_channels", "drq.init_temperature")
-        for key in positive:
-            if get_key(cfg, key) <= 0:
-                raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
-        for key in ("ddpg.history", "drq.pad"):
-            if get_key(cfg, key) < 0:
-                raise ConfigError(f"{key} must be >= 0, got {get_key(cfg, key)}")
-        if cfg.train.compile:
-            raise ConfigError(f"train.compile compiles the Dreamer's update; backbone={cfg.backbone} runs eager "
-                              f"(drop train.compile=true)")
-        if cfg.train.precision in ("bf16", "fp16"):
-            raise ConfigError(f"backbone={cfg.backbone} trains in fp32, as its official code; "
-                              f"train.precision={cfg.train.precision} is not supported (use auto or fp32)")
-    if cfg.backbone == "drq":
-        if not cfg.drq.log_std_min < cfg.drq.log_std_max:
-            raise ConfigError(f"drq.log_std_min ({cfg.drq.log_std_min}) must be below drq.log_std_max "
-                              f"({cfg.drq.log_std_max})")
-        if cfg.env.image_size < 16:
-            raise ConfigError(f"backbone=drq needs env.image_size >= 16 (the paper's 84), got {cfg.env.image_size}")
+    bb = registry.get(cfg.backbone)   # what the backbone learns from and supports: the registry's row
+    if cfg.model.obs not in bb.obs:
+        raise ConfigError(f"backbone={cfg.backbone} learns from {bb.learns_from}: model.obs must be {bb.obs[0]!r}")
+    problem = bb.check_config(cfg) if bb.check_config is not None else None
+    if problem:
+        raise ConfigError(problem)
+    if cfg.train.compile and not bb.compiles:
+        raise ConfigError(f"train.compile compiles the Dreamer's update; backbone={cfg.backbone} runs eager "
+                          f"(drop train.compile=true)")
+    if cfg.train.precision in ("bf16", "fp16") and not bb.reduced_precision:
+        raise ConfigError(f"backbone={cfg.backbone} trains in fp32, as its official code; "
+                          f"train.precision={cfg.train.precision} is not supported (use auto or fp32)")
     if get_key(cfg, "train.random_frames") < 0:
         raise ConfigError(f"train.random_frames must be >= 0, got {cfg.train.random_frames}")
     if cfg.phase == "finetune" and not cfg.snapshot:

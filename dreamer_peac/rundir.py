@@ -15,6 +15,7 @@ import shutil
 from pathlib import Path
 from typing import Callable, List, Optional, Sequence, Tuple
 
+from .backbones.registry import is_default
 from .config import (Config, ConfigError, diff_keys, get_key, is_shape_key, load_config,
                      load_saved_config, save_config)
 
@@ -24,7 +25,7 @@ RUNS_ROOT = Path("runs")
 def run_tag(backbone: str, method: str) -> str:
     """The method's name in run and grid folders: `peac` on the Dreamer, `ddpg-peac` on another backbone
     (plain `ddpg` for the backbone's own from-scratch agent)."""
-    if backbone == "dreamer" or method == backbone:
+    if is_default(backbone) or method == backbone:
         return method
     return f"{backbone}-{method}"
 
@@ -45,7 +46,7 @@ def check_run(cfg: Config, resuming: bool = False) -> None:
     holds everything then). Raises ConfigError naming the fix."""
     import envs
 
-    from .backbones import check_method
+    from .backbones.registry import check_method
 
     try:
         suite = envs.get_suite(cfg.env.suite)
@@ -69,7 +70,7 @@ def check_run(cfg: Config, resuming: bool = False) -> None:
 
 
 def _method_class(cfg: Config):
-    from .backbones import methods_of
+    from .backbones.registry import methods_of
 
     return methods_of(cfg.backbone)[cfg.method.name]
 

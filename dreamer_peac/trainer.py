@@ -144,7 +144,7 @@ class Counters:
 # The loop
 # ----------------------------------------------------------------------------------------------
 def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str], None]] = None) -> Dict[str, float]:
-    """Train one run (any backbone: the agent contract of dreamer_peac/backbones.py) to cfg.train.frames.
+    """Train one run (any backbone: the agent contract of dreamer_peac/backbones/contract.py) to cfg.train.frames.
     -> the final metrics (scalars)."""
     from .logger import Logger
 
@@ -179,7 +179,7 @@ class Run:
         import envs
         from envs.rendering import ensure_backend
 
-        from .backbones import make_agent
+        from .backbones.registry import make_agent
         from .checkpoint import Checkpointer, load_snapshot
         from .replay import Replay
 
@@ -282,7 +282,7 @@ class Run:
     def learn(self) -> None:
         """The updates due at the current frame count: one per train_every frames after seed_frames. They
         see the replay committed so far, which the final obs of the step in flight cannot change."""
-        from .backbones import NonFiniteLossError
+        from .backbones.contract import NonFiniteLossError
 
         t, c = self.cfg.train, self.counters
         if c.frames < t.seed_frames or (self.dataset is None and not self.agent.ready(self.replay)):

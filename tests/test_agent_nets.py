@@ -6,10 +6,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dreamer_peac.behavior import lambda_return
+from dreamer_peac.backbones.dreamer.behavior import lambda_return
 from dreamer_peac.config import load_config
-from dreamer_peac.nets import ConvDecoder, ConvEncoder, TruncNormal, kl_balanced, onehot_st_sample
-from dreamer_peac.world_model import WorldModel
+from dreamer_peac.backbones.dreamer.nets import ConvDecoder, ConvEncoder, TruncNormal, kl_balanced, onehot_st_sample
+from dreamer_peac.backbones.dreamer.world_model import WorldModel
 
 
 def _batch(B, T, A, reward=True):

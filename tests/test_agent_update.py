@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from dreamer_peac.agent import Agent, NonFiniteLossError
+from dreamer_peac.backbones.dreamer.agent import Agent, NonFiniteLossError
 from dreamer_peac.config import load_config
-from dreamer_peac.methods import METHODS, make_method
+from dreamer_peac.backbones.dreamer.method_table import METHODS, make_method
 
 A, N = 3, 3
 OBS = {"image": ((3, 64, 64), np.uint8)}

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from dreamer_peac import world_model
-from dreamer_peac.agent import Agent
+from dreamer_peac.backbones.dreamer.agent import Agent
 from dreamer_peac.config import load_config
 
 REPO = Path(__file__).resolve().parent.parent

@@ -9,10 +9,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dreamer_peac.backbones import backbones_of, check_method, make_agent
+from dreamer_peac.backbones.registry import backbones_of, check_method, make_agent
 from dreamer_peac.config import ConfigError, load_config
-from dreamer_peac.ddpg.agent import DDPGAgent
-from dreamer_peac.ddpg.nets import Actor, Critic, noisy_action
+from dreamer_peac.backbones.ddpg.agent import DDPGAgent
+from dreamer_peac.backbones.ddpg.nets import Actor, Critic, noisy_action
 from dreamer_peac.methods.peac import ContextGRU, r_ce
 from dreamer_peac.replay import Replay, ReplayError
 

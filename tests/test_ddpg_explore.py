@@ -11,9 +11,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dreamer_peac.backbones import backbones_of, check_method
+from dreamer_peac.backbones.registry import backbones_of, check_method
 from dreamer_peac.config import load_config
-from dreamer_peac.ddpg.agent import DDPGAgent
+from dreamer_peac.backbones.ddpg.agent import DDPGAgent
 from dreamer_peac.methods import describe
 from dreamer_peac.methods.lbs import surprise_nll
 from dreamer_peac.methods.proto import sinkhorn_knopp
@@ -96,8 +96,8 @@ def test_registered_with_descriptions():
     assert backbones_of("disagreement") == ["ddpg"] and backbones_of("proto") == ["ddpg"]
     with pytest.raises(ValueError, match="backbone=ddpg"):
         check_method("dreamer", "proto")
-    from dreamer_peac.backbones import state_methods
-    cls = state_methods()
+    from dreamer_peac.backbones.registry import methods_of
+    cls = methods_of("ddpg")
     papers = {n: describe(cls[n])["paper_name"] for n in METHODS}
     assert papers == {"icm": "ICM", "rnd": "RND", "disagreement": "Disagreement", "proto": "ProtoRL",
                       "lbs": "LBS", "lbs_context": "LBS-Context"}

@@ -11,9 +11,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dreamer_peac.backbones import backbones_of, methods_of
+from dreamer_peac.backbones.registry import backbones_of, methods_of
 from dreamer_peac.config import load_config
-from dreamer_peac.ddpg.agent import DDPGAgent
+from dreamer_peac.backbones.ddpg.agent import DDPGAgent
 from dreamer_peac.methods.aps import SFCriticState
 from dreamer_peac.methods.becl import becl_info_nce
 from dreamer_peac.replay import Replay

@@ -1,4 +1,4 @@
-"""backbone=drq (dreamer_peac/drq/): the random shift, frame stacking (acting and replay), the history
+"""backbone=drq (dreamer_peac/backbones/drq/): the random shift, frame stacking (acting and replay), the history
 encoder, the update's targets, the hand-over, the method registry, and a tiny Robosuite pretrain ->
 finetune -> eval for PEAC and ICM."""
 import json
@@ -8,10 +8,10 @@ import pytest
 import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-from dreamer_peac.backbones import backbones_of, check_method, make_agent, methods_of
+from dreamer_peac.backbones.registry import backbones_of, check_method, make_agent, methods_of
 from dreamer_peac.config import ConfigError, load_config
-from dreamer_peac.drq.agent import sample_with_logp
-from dreamer_peac.drq.nets import Encoder, conv_out, random_shift
+from dreamer_peac.backbones.drq.agent import sample_with_logp
+from dreamer_peac.backbones.drq.nets import Encoder, conv_out, random_shift
 from dreamer_peac.replay import Replay
 
 S, A, N = 32, 7, 3

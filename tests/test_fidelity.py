@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from dreamer_peac.agent import Agent
-from dreamer_peac.behavior import ActorCritic
+from dreamer_peac.backbones.dreamer.agent import Agent
+from dreamer_peac.backbones.dreamer.behavior import ActorCritic
 from dreamer_peac.config import load_config
-from dreamer_peac.methods import make_method
+from dreamer_peac.backbones.dreamer.method_table import make_method
 from dreamer_peac.methods.meta import MetaSkillBehavior
-from dreamer_peac.nets import ClampedNormal, TruncNormal
-from dreamer_peac.nets.heads import Actor
+from dreamer_peac.backbones.dreamer.nets import ClampedNormal, TruncNormal
+from dreamer_peac.backbones.dreamer.nets.heads import Actor
 from dreamer_peac.trainer import seed_action_mode
 
 N_EMB, ACT, OBS, F_DIM = 3, 2, 6, 16
@@ -287,7 +287,7 @@ def test_gru_linear_has_a_bias():
 def test_critic_target_carries_the_entropy_bonus_as_the_official_side_effect(on, monkeypatch):
     """Official dreamer.py:466: `objective = target[1:]; objective += ent_scale * ent` edits the returns in
     place, so the critic regresses on R_t + eta * H_t for t >= 1 (model.critic_target_entropy=true)."""
-    import dreamer_peac.behavior as beh
+    import dreamer_peac.backbones.dreamer.behavior as beh
     ag = agent("diayn", "pretrain", f"model.critic_target_entropy={str(on).lower()}")
     seen = {}
     real = beh.unit_normal_nll
@@ -316,7 +316,7 @@ def test_critic_target_carries_the_entropy_bonus_as_the_official_side_effect(on,
 
 # ---- issue 18, section 3: the last official details of the Dreamer path --------------------------------
 def image_wm(*extra):
-    from dreamer_peac.world_model import WorldModel
+    from dreamer_peac.backbones.dreamer.world_model import WorldModel
     torch.manual_seed(0)
     c = load_config(["preset=small", "phase=train", "train.precision=fp32", *extra])
     return WorldModel(c, {"image": ((3, 64, 64), np.uint8)}, ACT)
@@ -361,7 +361,7 @@ def test_peac_diayn_skill_executor_has_no_entropy_term_in_finetune(monkeypatch):
     """Official agent/peac_diayn.py:619-646: the executor's loss is -(weight * target[1:]).mean(), no entropy
     (finetune_mode sets skill_actor_ent, which that loss never reads). method.finetune_actor_ent=1e-4: ours
     before, DreamerV2's 1e-4 like every other fine-tuned actor; protocol.variant=symmetric does the same."""
-    import dreamer_peac.nets.dists as dists
+    import dreamer_peac.backbones.dreamer.nets.dists as dists
     losses = {}
     for extra in ([], ["method.finetune_actor_ent=1e-4"], ["protocol.variant=symmetric"]):
         ag = agent("peac_diayn", "finetune", *extra)
@@ -696,7 +696,7 @@ def test_value_and_reward_head_outputs_are_fp32_under_bf16_autocast():
     """A bf16 Linear rounds 75.3 to 75.5 (8 significant bits); the output layers of the reward, critic and
     successor-feature heads run in fp32, so only their hidden layers follow autocast."""
     from dreamer_peac.methods.urlb import SFCritic
-    from dreamer_peac.nets import ScalarHead
+    from dreamer_peac.backbones.dreamer.nets import ScalarHead
     torch.manual_seed(0)
     for head in (ScalarHead(6, 2, 8), SFCritic(6, 3, 2, 8)):
         last = head.net[-1]
@@ -719,7 +719,7 @@ def test_value_and_reward_head_outputs_are_fp32_under_bf16_autocast():
 def test_lambda_return_is_computed_in_fp32():
     """bf16 inputs (a bf16 critic under autocast): the recursion runs in fp32, so the returns carry no
     rounding beyond the inputs' own (bf16 arithmetic would round returns of 60-90 to 0.25-0.5)."""
-    from dreamer_peac.behavior import lambda_return
+    from dreamer_peac.backbones.dreamer.behavior import lambda_return
     g = torch.Generator().manual_seed(0)
     H, N, lam = 15, 7, 0.95
     reward, value = torch.rand(H, N, generator=g), 60 + 30 * torch.rand(H, N, generator=g)

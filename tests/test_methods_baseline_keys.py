@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dreamer_peac.config import load_config
-from dreamer_peac.methods import make_method
+from dreamer_peac.backbones.dreamer.method_table import make_method
 
 SF_SKILL = ["knn_moments", "reward_norm", "skill_net", "solved", "solved_skill"]       # APS, CIC
 EXPECTED = {

@@ -10,9 +10,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dreamer_peac.agent import Agent
+from dreamer_peac.backbones.dreamer.agent import Agent
 from dreamer_peac.config import load_config
-from dreamer_peac.methods import METHODS, describe_methods, make_method
+from dreamer_peac.backbones.dreamer.method_table import METHODS, make_method
+from dreamer_peac.backbones.registry import describe_methods
 from dreamer_peac.methods.aps import lstsq_skill
 from dreamer_peac.methods.choreo import ChoreoBehavior, VQCodebookEMA
 from dreamer_peac.methods.cic import cic_loss

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from dreamer_peac.config import load_config
-from dreamer_peac.methods import make_method
+from dreamer_peac.backbones.dreamer.method_table import make_method
 from dreamer_peac.methods.peac import confusion, r_ce
 
 F_DIM, A, N = 16, 2, 3

@@ -7,9 +7,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dreamer_peac.agent import Agent
+from dreamer_peac.backbones.dreamer.agent import Agent
 from dreamer_peac.config import load_config
-from dreamer_peac.methods import METHODS, make_method
+from dreamer_peac.backbones.dreamer.method_table import METHODS, make_method
 from dreamer_peac.methods import diayn as diayn_mod
 from dreamer_peac.methods.diayn import DIAYN, diayn_reward, resample_skills
 from dreamer_peac.methods.peac_diayn import DIAYNContext, PEACDIAYN

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from dreamer_peac import precision
-from dreamer_peac.agent import Agent
+from dreamer_peac.backbones.dreamer.agent import Agent
 from dreamer_peac.config import load_config
 
 CUDA = torch.cuda.is_available()

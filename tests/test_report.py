@@ -452,7 +452,7 @@ def test_layout_names_and_class_paper_name(monkeypatch):
     assert L.method_sort_key("nobody") > L.method_sort_key("dreamer") > L.method_sort_key("peac_lbs")
     assert L.display_name("nobody") == "nobody" and L.display_name("plan2explore") == "Plan2Explore"
     # a method class that defines paper_name itself names its row
-    from dreamer_peac.methods import METHODS
+    from dreamer_peac.backbones.dreamer.method_table import METHODS
     monkeypatch.setattr(METHODS["lbs"], "paper_name", "LBS (class)", raising=False)
     L._class_paper_names.cache_clear()
     try:

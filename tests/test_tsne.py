@@ -138,7 +138,7 @@ def test_run_tsne_end_to_end_with_fakes(tmp_path):
 
 def test_collect_features_with_the_real_agent():
     """The same loop against the real Agent (small preset, CPU) and the fake env: the contract holds."""
-    from dreamer_peac.agent import Agent
+    from dreamer_peac.backbones.dreamer.agent import Agent
     from dreamer_peac.config import load_config
 
     cfg = load_config(["method=peac_lbs", "preset=small", "train.device=cpu", "phase=pretrain"])

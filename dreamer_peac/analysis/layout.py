@@ -37,6 +37,7 @@ from __future__ import annotations
 import functools
 from typing import Dict, Tuple
 
+from ..backbones import registry
 from .runs import VARIANTS
 
 SKILL, EXPLORATION, OTHER = "Skill discovery", "Exploration", "Other"
@@ -51,7 +52,8 @@ PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
     (OTHER, (("dreamer", "DreamerV2"),)),
 )
 STATE, ABLATION, ROBOSUITE = "State-based DMC", "Context ablation", "Robosuite"
-# the state-based DDPG tables and the DrQ Robosuite tables, in the paper's row order
+# the state-based DDPG tables and the DrQ Robosuite tables, in the paper's row order: data about the paper's
+# tables, keyed by the backbone whose runs fill them (the one place analysis/ names a backbone)
 BACKBONE_LAYOUTS: Dict[str, Tuple] = {
     "ddpg": (
         (STATE, (("icm", "ICM"), ("rnd", "RND"), ("disagreement", "Disagreement"), ("proto", "ProtoRL"),
@@ -72,13 +74,20 @@ for _layout in BACKBONE_LAYOUTS.values():
     for _, _ms in _layout:
         for _m, _name in _ms:
             _TABLE_NAME.setdefault(_m, _name)
-_BACKBONE_ORDER = ("dreamer",) + tuple(BACKBONE_LAYOUTS)
+# the backbone of the paper's Robosuite tables (robosuite_table.py)
+ROBOSUITE_BACKBONE = next(b for b, groups in BACKBONE_LAYOUTS.items() if any(g == ROBOSUITE for g, _ in groups))
+
+
+def _backbone_order() -> Tuple[str, ...]:
+    """The default backbone's rows first, then the paper's other tables, then any other registered backbone."""
+    first = (registry.DEFAULT,) + tuple(BACKBONE_LAYOUTS)
+    return first + tuple(b for b in registry.names() if b not in first)
 
 
 def arm_backbone(arm: Tuple[str, str]) -> str:
     """The backbone of an arm: the prefix of its variant label (`ddpg/official`), else the Dreamer."""
     variant = arm[1]
-    return variant.split("/", 1)[0] if "/" in variant else "dreamer"
+    return variant.split("/", 1)[0] if "/" in variant else registry.DEFAULT
 
 
 def _backbone_position(backbone: str, method: str) -> Tuple[int, int]:
@@ -98,8 +107,8 @@ TASK_ORDER = ("stand", "walk", "run", "flip", "jump")
 @functools.lru_cache(maxsize=1)
 def _class_paper_names() -> Dict[str, str]:
     """{registry name: paper_name} of the method classes that define `paper_name` themselves."""
-    from ..methods import METHODS
-    return {name: cls.__dict__["paper_name"] for name, cls in METHODS.items() if "paper_name" in cls.__dict__}
+    methods = registry.methods_of(registry.DEFAULT)
+    return {name: cls.__dict__["paper_name"] for name, cls in methods.items() if "paper_name" in cls.__dict__}
 
 
 def display_name(method: str) -> str:
@@ -123,7 +132,8 @@ def arm_sort_key(arm: Tuple[str, str]) -> Tuple:
     backbone = arm_backbone(arm)
     base = variant.split("/", 1)[1] if "/" in variant else variant
     vi = VARIANTS.index(base) if base in VARIANTS else len(VARIANTS)
-    bi = _BACKBONE_ORDER.index(backbone) if backbone in _BACKBONE_ORDER else len(_BACKBONE_ORDER)
+    order = _backbone_order()
+    bi = order.index(backbone) if backbone in order else len(order)
     pos = (_backbone_position(backbone, method) + (method,) if backbone in BACKBONE_LAYOUTS
            else method_sort_key(method))
     return (bi, backbone) + pos + (vi, variant)

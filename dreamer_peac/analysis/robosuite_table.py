@@ -23,7 +23,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import pandas as pd
 
-from .layout import arm_backbone, arm_label, sort_arms
+from .layout import ROBOSUITE_BACKBONE, arm_backbone, arm_label, sort_arms
 from .runs import Run
 from .scores import std0
 
@@ -33,7 +33,6 @@ ROBOSUITE_TASKS: Dict[str, str] = {"robosuite_door": "Door", "robosuite_lift": "
 ROBOT_ORDER = ("Panda", "IIWA", "Kinova3", "Jaco")
 TRAIN_COL, TEST_COL = "Robosuite Train", "Robosuite Test"
 COUNT_COLS = ("n_train_cells", "n_test_cells")
-ROBOSUITE_BACKBONE = "drq"
 EMB_COLUMNS = ["method", "variant", "suite", "task", "seed", "split", "score", "frame", "embodiment_id",
                "embodiment_name", "return", "path"]
 

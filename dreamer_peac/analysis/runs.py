@@ -25,12 +25,14 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import pandas as pd
 import yaml
 
+from ..backbones import registry
+
 SPLITS = ("train", "unseen")
 REQUIRED_FIELDS = ("frame", "embodiment_id", "split", "return_mean")
 ID_FIELDS = ("method", "suite", "task", "seed")
 VARIANTS = ("official", "corrected", "symmetric", "unknown")
 UNKNOWN_VARIANT = "unknown"
-DEFAULT_BACKBONE = "dreamer"
+DEFAULT_BACKBONE = registry.DEFAULT   # a run whose config and records name no backbone ran on it
 PRUNE_DIRS = {"replay", "checkpoints", "snapshots", "tensorboard", "tb", "wandb", "__pycache__"}
 
 
@@ -143,7 +145,7 @@ def read_config(run_dir: Path) -> dict:
 
 def variant_label(variant: str, backbone: str) -> str:
     """The arm's variant label: the protocol variant, prefixed by the backbone unless it is the Dreamer."""
-    return variant if backbone == DEFAULT_BACKBONE else f"{backbone}/{variant}"
+    return variant if registry.is_default(backbone) else f"{backbone}/{variant}"
 
 
 def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,

@@ -20,7 +20,7 @@ def load_agent(path: str, task: Optional[str] = None, device: str = "auto", prec
     device and precision (not the file's). `trust`: checkpoint.load_snapshot's (None: the environment's)."""
     import envs
 
-    from ..backbones import make_agent
+    from ..backbones.registry import make_agent
     from ..checkpoint import load_snapshot
     from ..trainer import env_factory, observation_spec, resolve_device
 

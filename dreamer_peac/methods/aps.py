@@ -154,8 +154,8 @@ class APS(SFSkillBaseline, DIAYN):
 # ---- the state-based DDPG adapter (backbone=ddpg) ----------------------------------------------------
 import math  # noqa: E402
 
-from ..ddpg.method import SkillState  # noqa: E402
-from ..ddpg.nets import Critic  # noqa: E402
+from ..backbones.ddpg.method import SkillState  # noqa: E402
+from ..backbones.ddpg.nets import Critic  # noqa: E402
 from .urlb import RunningMoments, commit_moments, knn_entropy, unit_skills  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 """The Method interface: everything an unsupervised-RL method adds to the one Dreamer agent.
 
-There is one `Agent` (dreamer_peac/agent.py) holding a world model, a behaviour learner and a method.
+There is one `Agent` (dreamer_peac/backbones/dreamer/agent.py) holding a world model, a behaviour learner and a method.
 A method never copies the agent; it plugs into it at these points (shape symbols: dreamer_peac/SHAPES.md):
 
 1. Modules and losses.
@@ -54,7 +54,7 @@ A method never copies the agent; it plugs into it at these points (shape symbols
    `behavior_ready` (a Python bool, read by the behaviour at the start of its `losses`): while False the
    behaviour returns no losses, so an update trains the world model and the method's own modules only
    (the official APS waits for its regressed skill, aps.py:202-203; Choreographer for a reward, choreo.py:492-499).
-   `make_behavior(default_factory)` returns the `Behavior` (dreamer_peac/behavior.py) the agent uses. The
+   `make_behavior(default_factory)` returns the `Behavior` (dreamer_peac/backbones/dreamer/behavior.py) the agent uses. The
    default returns `default_factory()`, the DreamerV2 actor-critic over `extra_inputs()`. A fine-tuning
    meta-controller returns its own Behavior (it can build the skill actor with `default_factory()` and
    reuse `behavior.imagine`, `behavior.lambda_return`, `behavior.ActorCritic` pieces). The Behavior's
@@ -220,7 +220,7 @@ class Method(nn.Module):
 
     # ---- 6. behaviour learner hook -----------------------------------------------------------
     def make_behavior(self, default_factory: Callable[[], nn.Module]) -> nn.Module:
-        """The behaviour learner (see dreamer_peac/behavior.py `Behavior`). Override to replace it."""
+        """The behaviour learner (see dreamer_peac/backbones/dreamer/behavior.py `Behavior`). Override to replace it."""
         return default_factory()
 
     def prepare_update(self, batch: Dict[str, Tensor], agent) -> None:

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..ddpg.method import SkillState, one_hot_skills
+from ..backbones.ddpg.method import SkillState, one_hot_skills
 from .urlb import orthogonal_init, relu_mlp
 
 Tensor = torch.Tensor

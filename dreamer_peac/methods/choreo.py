@@ -64,8 +64,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..behavior import ActorCritic, cat_inputs
-from ..nets import ScalarHead, StreamNorm, unit_normal_nll
+from ..backbones.dreamer.behavior import ActorCritic, cat_inputs
+from ..backbones.dreamer.nets import ScalarHead, StreamNorm, unit_normal_nll
 from .base import Method
 from .diayn import random_skills, resample_skills
 from .meta import MetaSkillBehavior

@@ -149,7 +149,7 @@ class CIC(SFSkillBaseline, DIAYN):
 
 
 # ---- the state-based DDPG adapter (backbone=ddpg) ----------------------------------------------------
-from ..ddpg.method import SkillState  # noqa: E402
+from ..backbones.ddpg.method import SkillState  # noqa: E402
 from .urlb import RunningMoments, commit_moments  # noqa: E402
 
 

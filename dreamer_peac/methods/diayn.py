@@ -64,8 +64,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..nets import StreamNorm
-from ..nets.heads import orthogonal_init
+from ..backbones.dreamer.nets import StreamNorm
+from ..backbones.dreamer.nets.heads import orthogonal_init
 from .base import Method
 
 Tensor = torch.Tensor
@@ -301,7 +301,7 @@ class DIAYN(Method):
 
 
 # ---- the state-based DDPG adapter (backbone=ddpg) ----------------------------------------------------
-from ..ddpg.method import SkillState, one_hot_skills  # noqa: E402
+from ..backbones.ddpg.method import SkillState, one_hot_skills  # noqa: E402
 
 
 class DIAYNState(SkillState):

@@ -15,7 +15,7 @@ Shapes: B batch, D state dims, A action dims, U = ddpg.hidden (dreamer_peac/SHAP
 """
 from __future__ import annotations
 
-from ..ddpg.method import StateMethod
+from ..backbones.ddpg.method import StateMethod
 
 
 class ExplorationState(StateMethod):

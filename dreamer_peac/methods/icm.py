@@ -119,7 +119,6 @@ class ICMState(ExplorationState):
     """ICM on the DDPG backbone (module doc)."""
 
     name = "icm"
-    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     encoder_grad = True           # on DrQ its loss trains the encoder too (URLB pixel ICM steps encoder_opt)
     paper_name = "ICM"
     reference = ICM.reference

@@ -32,7 +32,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..nets import ScalarHead, StreamNorm, unit_normal_nll
+from ..backbones.dreamer.nets import ScalarHead, StreamNorm, unit_normal_nll
 from .base import Method
 from .explore_state import ExplorationState
 from .urlb import orthogonal_init, relu_mlp
@@ -123,7 +123,6 @@ class LBSState(ExplorationState):
     """LBS on the DDPG backbone (module doc)."""
 
     name = "lbs"
-    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     paper_name = "LBS"
     reference = "Mazzaglia et al. 2022, Curiosity-Driven Exploration via Latent Bayesian Surprise"
     summary = "predicted KL(posterior || prior) of a latent model on states"

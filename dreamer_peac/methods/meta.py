@@ -31,8 +31,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..behavior import SlowCritic, cat_inputs, imagine, lambda_return
-from ..nets import ScalarHead, StreamNorm, mlp, unit_normal_nll
+from ..backbones.dreamer.behavior import SlowCritic, cat_inputs, imagine, lambda_return
+from ..backbones.dreamer.nets import ScalarHead, StreamNorm, mlp, unit_normal_nll
 
 Tensor = torch.Tensor
 

@@ -29,8 +29,8 @@ import torch.nn.functional as F
 
 from torch import nn
 
-from ..ddpg.method import StateMethod
-from ..nets import Discriminator, StreamNorm
+from ..backbones.ddpg.method import StateMethod
+from ..backbones.dreamer.nets import Discriminator, StreamNorm
 from .base import Method
 
 Tensor = torch.Tensor
@@ -139,7 +139,6 @@ class PEACState(StateMethod):
     """PEAC on the DDPG backbone (see the module docstring)."""
 
     name = "peac"
-    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     paper_name = "PEAC"
     group = "PEAC"
     summary = "cross-embodiment reward R_CE from a history model"

@@ -67,8 +67,8 @@ class DIAYNContext(PEACDIAYN):
 # ---- DIAYN-Context on the state-based DDPG backbone (backbone=ddpg) ---------------------------------
 from torch import nn  # noqa: E402
 
-from ..ddpg.method import SkillState, one_hot_skills  # noqa: E402
-from ..nets.heads import orthogonal_init  # noqa: E402
+from ..backbones.ddpg.method import SkillState, one_hot_skills  # noqa: E402
+from ..backbones.dreamer.nets.heads import orthogonal_init  # noqa: E402
 from .diayn import diayn_reward  # noqa: E402
 from .peac import ContextGRU  # noqa: E402
 

@@ -46,7 +46,7 @@ from torch import nn
 
 from .explore_state import ExplorationState
 
-from ..nets import ConvEncoder, preprocess_image
+from ..backbones.dreamer.nets import ConvEncoder, preprocess_image
 from .urlb import ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogonal_init, relu_mlp, units_or
 
 Tensor = torch.Tensor
@@ -146,7 +146,6 @@ class RNDState(ExplorationState):
     """RND on the DDPG backbone (module doc)."""
 
     name = "rnd"
-    backbones = ("ddpg", "drq")   # defined here, so subclasses (ablations) stay DDPG-only unless they say so
     paper_name = "RND"
     reference = RND.reference
     summary = "prediction error of a frozen random network on batch-normalised states"

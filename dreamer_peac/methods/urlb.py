@@ -50,8 +50,8 @@ from typing import Dict, Optional, Tuple
 import torch
 from torch import nn
 
-from ..nets import ConvEncoder, ScalarHead, StreamNorm, unit_normal_nll
-from ..nets.heads import orthogonal_init, relu_mlp  # noqa: F401  (the baselines import them from here)
+from ..backbones.dreamer.nets import ConvEncoder, ScalarHead, StreamNorm, unit_normal_nll
+from ..backbones.dreamer.nets.heads import orthogonal_init, relu_mlp  # noqa: F401  (the baselines import them from here)
 from .base import Method
 
 Tensor = torch.Tensor
@@ -317,12 +317,12 @@ class SFCritic(nn.Module):
 
     def __init__(self, inp: int, skill_dim: int, layers: int, units: int):
         super().__init__()
-        from ..nets import mlp
+        from ..backbones.dreamer.nets import mlp
         self.net = mlp(inp, skill_dim, layers, units)
         self.skill_dim = skill_dim
 
     def forward(self, x: Tensor) -> Tensor:
-        from ..nets import fp32_linear
+        from ..backbones.dreamer.nets import fp32_linear
         psi = fp32_linear(self.net[:-1](x), self.net[-1])       # a value head: its output layer in fp32
         return (psi * x[..., -self.skill_dim:].float()).sum(-1)
 

@@ -1,7 +1,8 @@
-"""What a method adds to the state-based DDPG agent (dreamer_peac/ddpg/agent.py), and plain DDPG.
+"""What a method adds to the state-based DDPG agent (backbones/ddpg/agent.py), and plain DDPG.
 
 A method's maths lives once in dreamer_peac/methods/<name>.py; its DDPG adapter is a `StateMethod`
-there (PEAC: `methods/peac.py` `PEACState`). The agent calls it at these points, in this order per update
+there (PEAC: `methods/peac.py` `PEACState`), listed in backbones/ddpg/method_table.py (and, where it runs
+on encoder features too, in backbones/drq/method_table.py). The agent calls it at these points, in this order per update
 (shape symbols: dreamer_peac/SHAPES.md; the batch is the n-step sampler's, see `batch` below):
 
 0. `batch_plan(u)` -> (before, after): how many extra sampler batches update u takes from the stream
@@ -63,7 +64,6 @@ class StateMethod(nn.Module):
     reference = "Lillicrap et al. 2016, Continuous control with deep reinforcement learning"
     pretrains = False
     train_in_finetune = False
-    backbones = ("ddpg",)     # the model-free backbones the adapter runs on ("drq": it reads encoder features)
     encoder_grad = False      # on DrQ: whether the method's losses also train the pixel encoder
 
     def __init__(self, cfg, obs_dim: int, act_dim: int, num_embodiments: int):
@@ -135,15 +135,6 @@ class StateMethod(nn.Module):
     @property
     def history(self) -> int:
         return 0
-
-
-class PlainDrQ(StateMethod):
-    """Plain DrQ on the extrinsic reward (backbone=drq's from-scratch agent; no modules, no intrinsic reward)."""
-
-    name = "drq"
-    paper_name = "DrQ"
-    reference = "Yarats et al. 2021, Image Augmentation Is All You Need (DrQ)"
-    backbones = ("drq",)
 
 
 class SkillState(StateMethod):

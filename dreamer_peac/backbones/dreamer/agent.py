@@ -21,11 +21,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from .backbones import NonFiniteLossError, copy_modules, load_optimisers  # NonFiniteLossError re-exported
+from ..contract import NonFiniteLossError, copy_modules, load_optimisers  # NonFiniteLossError re-exported
 from .behavior import ActorCritic
-from .methods import make_method
+from .method_table import make_method
 from .nets import StreamNorm
-from .precision import autocast, make_scaler, resolve_precision, use_channels_last, use_channels_last_batches
+from ...precision import autocast, make_scaler, resolve_precision, use_channels_last, use_channels_last_batches
 from .world_model import WorldModel, compiler_problem
 
 Tensor = torch.Tensor
@@ -95,7 +95,7 @@ class Agent:
     def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
         return {**self.method.replay_spec, **getattr(self.behavior, "replay_spec", {})}
 
-    # ---- the sampler (dreamer_peac/backbones.py contract) -------------------------------------------
+    # ---- the sampler (backbones/contract.py) -------------------------------------------
     def ready(self, replay) -> bool:
         return replay.ready(self.cfg.train.batch_length)
 

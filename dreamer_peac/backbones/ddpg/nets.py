@@ -19,7 +19,7 @@ from typing import Optional, Tuple
 import torch
 from torch import nn
 
-from ..nets.heads import orthogonal_init, relu_mlp
+from ..dreamer.nets.heads import orthogonal_init, relu_mlp
 
 Tensor = torch.Tensor
 

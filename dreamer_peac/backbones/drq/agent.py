@@ -1,4 +1,4 @@
-"""DrQAgent: RL-ViGen's DrQ (SAC + random shifts, algos/drq.py) behind the agent contract (dreamer_peac/backbones.py).
+"""DrQAgent: RL-ViGen's DrQ (SAC + random shifts, algos/drq.py) behind the agent contract (backbones/contract.py).
 
 It is a `DDPGAgent` for everything the model-free family shares: the replay's n-step sampler (here with
 frame stacking), the shards, the method contract (`ddpg.method.StateMethod`), the checkpoint, the evaluation
@@ -32,9 +32,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..backbones import NonFiniteLossError
+from ..contract import NonFiniteLossError
 from ..ddpg.agent import DDPGAgent
 from ..ddpg.nets import Critic
+from .method_table import make_method
 from .nets import Actor, Encoder, dist_mean, draw_shifts, random_shift
 
 Tensor = torch.Tensor
@@ -64,8 +65,6 @@ class DrQAgent(DDPGAgent):
     backbone = "drq"
 
     def __init__(self, cfg, obs_spec: Dict[str, Tuple[tuple, Any]], act_dim: int, num_embodiments: int, device):
-        from ..backbones import make_method
-
         self.cfg = cfg
         self.device = torch.device(device)
         d, q = cfg.ddpg, cfg.drq

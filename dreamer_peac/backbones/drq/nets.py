@@ -25,7 +25,7 @@ from torch import nn
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 from ..ddpg.nets import mlp
-from ..nets.heads import orthogonal_init
+from ..dreamer.nets.heads import orthogonal_init
 
 Tensor = torch.Tensor
 

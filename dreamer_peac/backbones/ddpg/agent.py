@@ -1,4 +1,4 @@
-"""DDPGAgent: the state-based DDPG of the official code behind the agent contract (dreamer_peac/backbones.py).
+"""DDPGAgent: the state-based DDPG of the official code behind the agent contract (backbones/contract.py).
 
 update(batch), in order (CEURL DMC_state agent/ddpg.py:292-323, agent/peac.py:78-127):
     0. the method's `prepare_update` (APS fine-tuning: its least-squares task)
@@ -29,8 +29,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..backbones import NonFiniteLossError, copy_modules, load_optimisers
+from ..contract import NonFiniteLossError, copy_modules, load_optimisers
 from .method import StateMethod
+from .method_table import make_method
 from .nets import Actor, Critic, noisy_action
 
 Tensor = torch.Tensor
@@ -41,8 +42,6 @@ class DDPGAgent:
 
     def __init__(self, cfg, obs_spec: Dict[str, Tuple[tuple, Any]], act_dim: int, num_embodiments: int,
                  device):
-        from ..backbones import make_method
-
         self.cfg = cfg
         self.device = torch.device(device)
         d = cfg.ddpg

@@ -17,7 +17,7 @@ from torch import nn
 
 from .nets import (RSSM, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, ScalarHead, kl_balanced,
                    preprocess_image, unit_normal_nll)
-from .precision import CHANNELS_LAST_MIN_FRAMES
+from ...precision import CHANNELS_LAST_MIN_FRAMES
 
 Tensor = torch.Tensor
 

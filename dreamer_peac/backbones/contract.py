@@ -1,0 +1,103 @@
+"""The agent contract: what the one training loop (trainer.py), evaluate.py, checkpoint.py and the analysis
+commands call on every backbone's agent, and the helpers every backbone's agent shares.
+
+This module is the bottom floor of backbones/: it imports no backbone, no method and not the registry
+(backbones/registry.py), so every backbone folder can import it.
+
+    agent = registry.make_agent(cfg, obs_spec, act_dim, num_embodiments, device)
+    agent.replay_spec                 {key: (shape, dtype)} the agent's own per-step replay keys
+    agent.policy(obs, state, mode)    obs {obs key (B,...), is_first (B,), embodiment_id (B,)} and the
+                                      agent's state (None at the start) -> ({"action": (B,A) in [-1,1],
+                                      **replay keys}, state); mode explore | eval | random
+    agent.ready(replay)               whether the replay holds what one batch needs
+    agent.batches(replay, start, prefetch)
+                                      an iterator of batches for updates start, start+1, ... (the
+                                      backbone's sampler: windows for the Dreamer, n-step transitions
+                                      for DDPG and DrQ, with stacked frames for DrQ)
+    agent.update(batch)               one update -> metrics {name: tensor}; raises NonFiniteLossError
+    agent.load_pretrained(snapshot)   the fine-tuning hand-over -> names of the copied modules
+    agent.state_dict() / load_state_dict(sd)
+                                      everything a checkpoint needs (models, optimisers, counters)
+    agent.features(batch)             latent features for t-SNE (B,T,F)
+    agent.updates, agent.precision    the update count; "fp32" | "bf16" | "fp16"
+
+A backbone's method table is a plain {method name: class} dict (`method_table` below builds one and
+refuses two classes of one name); `make_method` builds the configured method from it.
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Iterator, List, Mapping, Protocol, Tuple, runtime_checkable
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss of an update was NaN or inf."""
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """The agent protocol (see the module docstring); every backbone's agent class fulfils it."""
+
+    updates: int
+    precision: str
+
+    @property
+    def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]: ...
+
+    def policy(self, obs: Dict[str, Any], state: Any, mode: str) -> Tuple[Dict[str, Any], Any]: ...
+
+    def ready(self, replay) -> bool: ...
+
+    def batches(self, replay, start: int, prefetch: int) -> Iterator[Dict[str, Any]]: ...
+
+    def update(self, batch: Dict[str, Any]) -> Dict[str, Any]: ...
+
+    def load_pretrained(self, snapshot_state: dict) -> List[str]: ...
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, sd: dict) -> None: ...
+
+    def features(self, batch: Dict[str, Any]) -> Any: ...
+
+
+def method_table(*classes: type) -> Dict[str, type]:
+    """{cls.name: cls} of a backbone's method classes, in the order given; two classes of one name are an
+    error (each backbone lists its methods once, in its folder's method_table.py)."""
+    out: Dict[str, type] = {}
+    for cls in classes:
+        if cls.name in out:
+            raise RuntimeError(f"two methods are named {cls.name!r}: {out[cls.name]} and {cls}")
+        out[cls.name] = cls
+    return out
+
+
+def make_method(table: Mapping[str, type], cfg, *dims):
+    """The configured method (cfg.method.name) of a backbone's method table, built as cls(cfg, *dims).
+    (registry.check_method names the backbones that do run a method missing here; check_run calls it
+    before any run folder exists.)"""
+    name = cfg.method.name
+    if name not in table:
+        raise ValueError(f"unknown method {name!r} for backbone={cfg.backbone}; choices: {sorted(table)}")
+    return table[name](cfg, *dims)
+
+
+def copy_modules(nets, snapshot_state: dict, names: List[str], method: str) -> List[str]:
+    """The fine-tuning hand-over of every backbone: load each named submodule of `nets` (an nn.ModuleDict)
+    strictly from a snapshot (an agent's state_dict, or a dict holding one under "agent"). -> `names`."""
+    sd = snapshot_state.get("agent", snapshot_state)
+    params = sd["nets"] if "nets" in sd else sd
+    for name in names:
+        prefix = name + "."
+        part = {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+        if not part:
+            raise KeyError(f"snapshot has no module {name!r} (method {method!r})")
+        nets.get_submodule(name).load_state_dict(part, strict=True)
+    return list(names)
+
+
+def load_optimisers(optims: dict, states: dict) -> None:
+    """Load {group: optimiser state} into {group: optimiser}; the groups must be the same."""
+    if set(states) != set(optims):
+        raise KeyError(f"optimiser groups differ: checkpoint {sorted(states)}, agent {sorted(optims)}")
+    for k, o in optims.items():
+        o.load_state_dict(states[k])
