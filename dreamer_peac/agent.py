@@ -235,11 +235,16 @@ class Agent:
             self.scaler.load_state_dict(sd["scaler"])   # a no-op on a disabled scaler
         self.updates = int(sd["updates"])
 
+    def transfer_modules(self) -> List[str]:
+        """The modules fine-tuning copies: the method's choice, e.g. ["wm.encoder", "wm.rssm", "wm.decoder",
+        "method.disc", "behavior.actor"]."""
+        return list(self.method.transfer_modules())
+
     def load_pretrained(self, snapshot_state: Dict[str, Any]) -> List[str]:
-        """Copy the method's transfer modules from a pre-training snapshot (an `Agent.state_dict()`,
-        or a dict holding one under "agent"). The rest (critic, reward head, optimisers) stays fresh.
-        -> the copied module names, e.g. ["wm.encoder", "wm.rssm", "wm.decoder", "method.disc", "behavior.actor"]."""
-        copied = copy_modules(self.nets, snapshot_state, self.method.transfer_modules(), self.method.name)
+        """Copy `transfer_modules()` from a pre-training snapshot (an `Agent.state_dict()`, or a dict
+        holding one under "agent"). The rest (critic, reward head, optimisers) stays fresh.
+        -> the copied module names."""
+        copied = copy_modules(self.nets, snapshot_state, self.transfer_modules(), self.method.name)
         if hasattr(self.behavior, "slow_critic"):
             self.behavior.before_update(0)
         return copied

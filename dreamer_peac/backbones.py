@@ -21,13 +21,18 @@ The contract (what trainer.py, evaluate.py, checkpoint.py and the analysis comma
                                       backbone's sampler: windows for the Dreamer, n-step transitions
                                       for DDPG and DrQ, with stacked frames for DrQ)
     agent.update(batch)               one update -> metrics {name: tensor}; raises NonFiniteLossError
+    agent.transfer_modules()          the names of the `agent.nets` submodules the hand-over copies
     agent.load_pretrained(snapshot)   the fine-tuning hand-over -> names of the copied modules
     agent.state_dict() / load_state_dict(sd)
                                       everything a checkpoint needs (models, optimisers, counters)
     agent.features(batch)             latent features for t-SNE (B,T,F)
 
 A method declares the backbones it supports by being registered for them; `check_method` refuses an
-unsupported pair before any run folder exists.
+unsupported pair before any run folder exists. A backbone declares the observations it learns from
+(`OBSERVATIONS`, the config's model.obs values) and a suite kind the ones it serves
+(envs.registry.SuiteSpec.observations); `check_suite` refuses a pair that shares none, naming the
+backbones that do run the suite. `module_mismatches` compares the modules a hand-over copies with a
+snapshot's tensors (the fine-tuning check before any run folder, phases.check_handover, and `copy_modules`).
 """
 from __future__ import annotations
 
@@ -35,19 +40,54 @@ from typing import Dict, List
 
 BACKBONES = ("dreamer", "ddpg", "drq")
 
+# What each backbone learns from: the config's model.obs values it accepts, its default first.
+OBSERVATIONS = {"dreamer": ("pixels", "state"), "ddpg": ("state",), "drq": ("pixels",)}
+
 
 class NonFiniteLossError(RuntimeError):
     """A loss of an update was NaN or inf."""
 
 
+def _snapshot_params(snapshot_state: dict) -> dict:
+    """The flat {name: tensor} of a snapshot's networks (an agent's state_dict, or a dict holding one
+    under "agent")."""
+    sd = snapshot_state.get("agent", snapshot_state)
+    return sd["nets"] if "nets" in sd else sd
+
+
+def _part(params: dict, name: str) -> dict:
+    prefix = name + "."
+    return {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+
+
+def module_mismatches(nets, snapshot_state: dict, names: List[str]) -> List[str]:
+    """Where the named submodules of `nets` and a snapshot's tensors differ, one line each: a module the
+    snapshot lacks, a tensor only one side has, a tensor whose shape differs. [] when every tensor fits.
+    Shapes only: `nets` may live on the meta device."""
+    params, out = _snapshot_params(snapshot_state), []
+    for name in names:
+        theirs = _part(params, name)
+        if not theirs:
+            out.append(f"the snapshot has no module {name!r}")
+            continue
+        ours = nets.get_submodule(name).state_dict()
+        for k in sorted(set(ours) | set(theirs)):
+            full = f"{name}.{k}"
+            if k not in theirs:
+                out.append(f"{full}: not in the snapshot")
+            elif k not in ours:
+                out.append(f"{full}: in the snapshot only")
+            elif tuple(ours[k].shape) != tuple(theirs[k].shape):
+                out.append(f"{full}: snapshot {tuple(theirs[k].shape)}, this config {tuple(ours[k].shape)}")
+    return out
+
+
 def copy_modules(nets, snapshot_state: dict, names: List[str], method: str) -> List[str]:
     """The fine-tuning hand-over of every backbone: load each named submodule of `nets` (an nn.ModuleDict)
     strictly from a snapshot (an agent's state_dict, or a dict holding one under "agent"). -> `names`."""
-    sd = snapshot_state.get("agent", snapshot_state)
-    params = sd["nets"] if "nets" in sd else sd
+    params = _snapshot_params(snapshot_state)
     for name in names:
-        prefix = name + "."
-        part = {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+        part = _part(params, name)
         if not part:
             raise KeyError(f"snapshot has no module {name!r} (method {method!r})")
         nets.get_submodule(name).load_state_dict(part, strict=True)
@@ -116,6 +156,25 @@ def check_method(backbone: str, method: str) -> None:
         raise ValueError(f"method {method!r} is not implemented on backbone={backbone}; it runs on "
                          f"backbone={'|'.join(others)} (methods on {backbone}: {sorted(methods_of(backbone))})")
     raise ValueError(f"unknown method {method!r} for backbone={backbone}; choices: {sorted(methods_of(backbone))}")
+
+
+def backbones_for(suite) -> List[str]:
+    """The backbones that learn from an observation the suite (an envs.registry.SuiteSpec) serves."""
+    return [b for b in BACKBONES if set(OBSERVATIONS[b]) & set(suite.observations)]
+
+
+def check_suite(backbone: str, obs: str, suite) -> None:
+    """ValueError naming the backbones that do run `suite` when `backbone` learning from `obs` (model.obs)
+    cannot: the backbone must accept `obs` and the suite's kind must serve it."""
+    if backbone not in OBSERVATIONS:
+        raise ValueError(f"unknown backbone {backbone!r}; choices: {list(BACKBONES)}")
+    if obs in OBSERVATIONS[backbone] and obs in suite.observations:
+        return
+    runs = [f"backbone={b} (model.obs={'|'.join(o for o in OBSERVATIONS[b] if o in suite.observations)})"
+            for b in backbones_for(suite)]
+    raise ValueError(f"backbone={backbone} with model.obs={obs} cannot run suite {suite.name}: {suite.kind} suites "
+                     f"serve model.obs={'|'.join(suite.observations)} only; {suite.name} runs on "
+                     f"{', '.join(runs) or 'no backbone'}")
 
 
 def make_method(cfg, obs_dim: int, act_dim: int, num_embodiments: int):

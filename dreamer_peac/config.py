@@ -22,7 +22,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from .backbones import BACKBONES
+from .backbones import BACKBONES, OBSERVATIONS
 
 def _config_dir() -> Path:
     """The YAML presets: `dreamer_peac/configs/` in an installed wheel (setup.py maps the repository's
@@ -454,11 +454,10 @@ def validate(cfg: Config) -> None:
     for key in positive:
         if get_key(cfg, key) <= 0:
             raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
+    if cfg.model.obs not in OBSERVATIONS[cfg.backbone]:
+        raise ConfigError(f"backbone={cfg.backbone} learns from model.obs={'|'.join(OBSERVATIONS[cfg.backbone])}; "
+                          f"got model.obs={cfg.model.obs!r}")
     if cfg.backbone in ("ddpg", "drq"):   # the model-free family: its shared settings are the ddpg.* keys
-        if cfg.backbone == "ddpg" and cfg.model.obs != "state":
-            raise ConfigError("backbone=ddpg learns from the state vector: model.obs must be 'state'")
-        if cfg.backbone == "drq" and cfg.model.obs != "pixels":
-            raise ConfigError("backbone=drq learns from pixels: model.obs must be 'pixels'")
         positive = ("ddpg.hidden", "ddpg.nstep", "ddpg.shards")
         if cfg.backbone == "drq":
             positive += ("drq.feature_dim", "drq.frame_stack", "drq.conv_channels", "drq.init_temperature")
@@ -537,6 +536,13 @@ def diff_keys(old: Config, new: Config, prefix: str = "") -> List[str]:
 
 def is_shape_key(key: str) -> bool:
     return any(key == k or key.startswith(k + ".") for k in SHAPE_KEYS)
+
+
+def shape_changes(old: Config, new: Config, skip: Sequence[str] = ()) -> List[str]:
+    """'key: old -> new' for every key of SHAPE_KEYS whose value differs between two configs (resume
+    refuses them; fine-tuning names them when a copied tensor does not fit), `skip` left out."""
+    return [f"{k}: {get_key(old, k)!r} -> {get_key(new, k)!r}" for k in diff_keys(old, new)
+            if is_shape_key(k) and k not in skip]
 
 
 def drop_removed_keys(data: Any, schema: Any = Config, prefix: str = "") -> Tuple[Any, List[str]]:

@@ -47,14 +47,17 @@ def finetune_base(overrides: Sequence[str], resuming: bool) -> Tuple[Optional[Co
 
     Returns (base config, overrides with `snapshot=` resolved to the file). Everything that the
     snapshot decides is checked here, before a run folder exists: the file loads, the overrides
-    name the snapshot's method, and the target suite trains on the snapshot's embodiments.
+    name the snapshot's backbone (it is taken from the snapshot when not given) and method, the target
+    suite trains on the snapshot's embodiments, and every tensor the hand-over copies fits
+    (`check_handover`).
     """
     from .checkpoint import load_snapshot
     from .config import config_from_dict, load_config
+    from .rundir import check_run
     from .trainer import check_snapshot_suite
 
     overrides = list(overrides)
-    picked, _ = pick(overrides, ["snapshot"])
+    picked, _ = pick(overrides, ["snapshot", "backbone"])
     if resuming and "snapshot" not in picked:
         return None, overrides
     if "snapshot" not in picked:
@@ -63,17 +66,58 @@ def finetune_base(overrides: Sequence[str], resuming: bool) -> Tuple[Optional[Co
     snap = load_snapshot(path)
     base = config_from_dict(snap["config"])
     base.run_dir = ""
+    # a snapshot holds one backbone's modules: another backbone= is refused before it is layered in
+    if picked.get("backbone", base.backbone) != base.backbone:
+        raise ConfigError(f"snapshot {path} was pre-trained on backbone={base.backbone} (method "
+                          f"{base.method.name!r}); fine-tuning it needs backbone={base.backbone}, not "
+                          f"backbone={picked['backbone']} (without backbone= the snapshot's is used)")
     # where and in which precision to train is the reader's choice (a GPU fp16 snapshot fine-tunes on a
     # CPU): the defaults here, then the user's train.device= / train.precision= overrides
     defaults = Config().train
     base.train.device, base.train.precision = defaults.device, defaults.precision
+    overrides = [o for o in overrides if not o.startswith("snapshot=")] + [f"snapshot={path}"]
     # the overrides must not name another method: a snapshot holds one method's modules
-    probe = load_config(overrides, base=base)
+    probe = load_config(PHASE_DEFAULTS["finetune"] + overrides, base=base)
     if probe.method.name != base.method.name:
         raise ConfigError(f"the snapshot was pre-trained with method {base.method.name!r}; "
                           f"it cannot be fine-tuned as {probe.method.name!r}")
     import envs
 
+    if not resuming:
+        check_run(probe)   # suite, task, embodiments, observations: their own messages come first
     check_snapshot_suite(snap, envs.get_suite(probe.env.suite))
-    overrides = [o for o in overrides if not o.startswith("snapshot=")] + [f"snapshot={path}"]
+    if not resuming:
+        check_handover(probe, snap, base)
     return base, overrides
+
+
+def check_handover(cfg: Config, snapshot: dict, snapshot_cfg: Config) -> None:
+    """ConfigError unless every tensor of the modules that `cfg`'s agent copies from `snapshot` has the
+    snapshot's shape. The agent is built as the run will build it (its first training env gives the
+    observation and action sizes), on the meta device: shapes only, no weights, no compute. The message
+    names the shape keys (config.SHAPE_KEYS) that differ from the snapshot's config, with both values."""
+    import torch
+    import envs
+    from envs.rendering import ensure_backend
+
+    from .backbones import make_agent, module_mismatches
+    from .config import shape_changes
+    from .trainer import env_factory, observation_spec
+
+    suite = envs.get_suite(cfg.env.suite)
+    ensure_backend()
+    env = env_factory(cfg, reward_free=False)(suite.resolve_ids(cfg.env.embodiments)[0])
+    try:
+        obs_spec, act_dim = observation_spec(env, cfg), int(env.action_space.shape[0])
+    finally:
+        env.close()
+    with torch.device("meta"):
+        agent = make_agent(cfg, obs_spec, act_dim, suite.num_train, torch.device("meta"))
+    bad = module_mismatches(agent.nets, snapshot.get("agent", {}), agent.transfer_modules())
+    if not bad:
+        return
+    detail = "; ".join(bad[:3]) + (f"; {len(bad) - 3} more" if len(bad) > 3 else "")
+    keys = shape_changes(snapshot_cfg, cfg, skip=("phase",))
+    what = f"with {', '.join(keys)}" if keys else "with this config"
+    raise ConfigError(f"cannot fine-tune snapshot {cfg.snapshot} {what}: the modules it hands over do not fit "
+                      f"({detail}); drop the override, or pre-train a snapshot with it")

@@ -15,8 +15,8 @@ import shutil
 from pathlib import Path
 from typing import Callable, List, Optional, Sequence, Tuple
 
-from .config import (Config, ConfigError, diff_keys, get_key, is_shape_key, load_config,
-                     load_saved_config, save_config)
+from .config import (Config, ConfigError, diff_keys, get_key, load_config,
+                     load_saved_config, save_config, shape_changes)
 
 RUNS_ROOT = Path("runs")
 
@@ -41,11 +41,12 @@ def default_run_name(cfg: Config) -> str:
 
 def check_run(cfg: Config, resuming: bool = False) -> None:
     """Every check that needs no compute: suite, task (pre-training picks its own), embodiment
-    selections, method, and that a fine-tuning snapshot file exists (not on resume: the checkpoint
-    holds everything then). Raises ConfigError naming the fix."""
+    selections, that the backbone learns from an observation the suite serves, method, and that a
+    fine-tuning snapshot file exists (not on resume: the checkpoint holds everything then). Raises
+    ConfigError naming the fix."""
     import envs
 
-    from .backbones import check_method
+    from .backbones import check_method, check_suite
 
     try:
         suite = envs.get_suite(cfg.env.suite)
@@ -53,6 +54,7 @@ def check_run(cfg: Config, resuming: bool = False) -> None:
             suite.check_task(cfg.env.task)
         suite.resolve_ids(cfg.env.embodiments)
         suite.resolve_ids(cfg.env.eval_embodiments)
+        check_suite(cfg.backbone, cfg.model.obs, suite)
     except ConfigError:
         raise
     except ValueError as exc:  # the registry's errors name the valid choices
@@ -104,9 +106,9 @@ def prepare_run(overrides: Sequence[str], defaults: Sequence[str] = (), base: Op
         cfg.run_dir = str(run_dir)
         check_run(cfg, resuming=True)
         changed = [k for k in diff_keys(old, cfg) if k != "run_dir"]
-        refused = [k for k in changed if is_shape_key(k)]
+        refused = shape_changes(old, cfg)
         if refused:
-            detail = ", ".join(f"{k}: {get_key(old, k)!r} -> {get_key(cfg, k)!r}" for k in refused)
+            detail = ", ".join(refused)
             raise ConfigError(
                 f"cannot resume {run_dir} with a changed model or data layout ({detail}). "
                 f"Start a new run folder (run_dir=...) or drop these overrides.")

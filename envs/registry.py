@@ -40,6 +40,13 @@ from typing import Dict, List, Mapping, Optional, Tuple
 
 PAIR_SEP = "+"   # joins the robot tasks of a mixed suite's task: walker_stand+cheetah_run
 
+# What an agent can learn from on each suite kind (the config's model.obs values): DMC and A1 render
+# frames and also give the whole state vector without rendering; a robosuite env's state vector is the
+# arms' proprioception only (no object or door state, envs/robosuite_env.py proprio_state), so its
+# suites serve frames alone.
+KIND_OBSERVATIONS: Mapping[str, Tuple[str, ...]] = MappingProxyType(
+    {"dmc": ("pixels", "state"), "robosuite": ("pixels",), "a1": ("pixels", "state")})
+
 
 @dataclass(frozen=True)
 class EmbodimentSpec:
@@ -75,6 +82,11 @@ class SuiteSpec:
     pretrain_task: Optional[str] = None   # the task whose dynamics reward-free pre-training uses
     # mixed-robot suites: robot -> its tasks, in the order a pair task names them (None: one robot)
     robot_tasks: Optional[Mapping[str, Tuple[str, ...]]] = None
+
+    @property
+    def observations(self) -> Tuple[str, ...]:
+        """The observations an agent can learn from on this suite (model.obs values, KIND_OBSERVATIONS)."""
+        return KIND_OBSERVATIONS[self.kind]
 
     @property
     def robots(self) -> List[str]:

@@ -80,7 +80,8 @@ class BeCLState(SkillState):
         self.net = BeCLNet(obs_dim, self.meta_dim, cfg.ddpg.hidden)
         if mc.becl_skill >= self.meta_dim:
             raise ValueError(f"method.becl_skill={mc.becl_skill} is not below method.num_skills={self.meta_dim}")
-        fixed = mc.becl_skill if mc.becl_skill >= 0 else int(torch.randint(self.meta_dim, ()))
+        # drawn on the CPU generator wherever the agent is built (the fine-tuning check builds it on "meta")
+        fixed = mc.becl_skill if mc.becl_skill >= 0 else int(torch.randint(self.meta_dim, (), device="cpu"))
         self.register_buffer("finetune_skill", torch.tensor(fixed, dtype=torch.long))
 
     def draw_meta(self, n, device):
