@@ -459,7 +459,8 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{key} must be > 0, got {get_key(cfg, key)}")
     bb = registry.get(cfg.backbone)   # what the backbone learns from and supports: the registry's row
     if cfg.model.obs not in bb.obs:
-        raise ConfigError(f"backbone={cfg.backbone} learns from {bb.learns_from}: model.obs must be {bb.obs[0]!r}")
+        raise ConfigError(f"backbone={cfg.backbone} learns from model.obs={'|'.join(bb.obs)}; "
+                          f"got model.obs={cfg.model.obs!r}")
     problem = bb.check_config(cfg) if bb.check_config is not None else None
     if problem:
         raise ConfigError(problem)
@@ -526,6 +527,13 @@ def diff_keys(old: Config, new: Config, prefix: str = "") -> List[str]:
 
 def is_shape_key(key: str) -> bool:
     return any(key == k or key.startswith(k + ".") for k in SHAPE_KEYS)
+
+
+def shape_changes(old: Config, new: Config, skip: Sequence[str] = ()) -> List[str]:
+    """'key: old -> new' for every key of SHAPE_KEYS whose value differs between two configs (resume
+    refuses them; fine-tuning names them when a copied tensor does not fit), `skip` left out."""
+    return [f"{k}: {get_key(old, k)!r} -> {get_key(new, k)!r}" for k in diff_keys(old, new)
+            if is_shape_key(k) and k not in skip]
 
 
 def drop_removed_keys(data: Any, schema: Any = Config, prefix: str = "") -> Tuple[Any, List[str]]:

@@ -260,6 +260,9 @@ class ToyAgent:
         self.updates += 1
         return {"toy_reward_loss": loss.detach()}
 
+    def transfer_modules(self):
+        return []
+
     def load_pretrained(self, snapshot_state):
         return []
 
@@ -280,7 +283,7 @@ def toy_backbone():
     from dreamer_peac.backbones import registry
 
     row = registry.register(registry.Backbone(
-        "toy", agent=ToyAgent, methods=lambda: {"toy": ToyMethod}, obs=("state",), learns_from="the state vector",
+        "toy", agent=ToyAgent, methods=lambda: {"toy": ToyMethod}, obs=("state",),
         summary="a test's linear agent"))
     yield row
     registry.unregister("toy")
@@ -294,7 +297,7 @@ def test_a_toy_backbone_trains_through_the_cli(tmp_path, toy_backbone):
     assert "toy" in registry.names() and registry.backbones_of("toy") == ["toy"]
     assert isinstance(ToyAgent(load_config(["backbone=toy", "model.obs=state"]), {"state": ((3,), np.float32)},
                                2, 1, "cpu"), contract.Agent)
-    with pytest.raises(ConfigError, match="backbone=toy learns from the state vector"):
+    with pytest.raises(ConfigError, match="backbone=toy learns from model.obs=state"):
         load_config(["backbone=toy"])                      # model.obs=pixels by default
     run = tmp_path / "toy"
     words = ["train", "backbone=toy", "method=toy", "model.obs=state", "env.suite=walker_mass", "task=walk",

@@ -15,6 +15,7 @@ This module is the bottom floor of backbones/: it imports no backbone, no method
                                       backbone's sampler: windows for the Dreamer, n-step transitions
                                       for DDPG and DrQ, with stacked frames for DrQ)
     agent.update(batch)               one update -> metrics {name: tensor}; raises NonFiniteLossError
+    agent.transfer_modules()          the names of the `agent.nets` submodules the hand-over copies
     agent.load_pretrained(snapshot)   the fine-tuning hand-over -> names of the copied modules
     agent.state_dict() / load_state_dict(sd)
                                       everything a checkpoint needs (models, optimisers, counters)
@@ -23,6 +24,8 @@ This module is the bottom floor of backbones/: it imports no backbone, no method
 
 A backbone's method table is a plain {method name: class} dict (`method_table` below builds one and
 refuses two classes of one name); `make_method` builds the configured method from it.
+`module_mismatches` compares the modules a hand-over copies with a snapshot's tensors (the fine-tuning check
+before any run folder, phases.check_handover, and `copy_modules`).
 """
 from __future__ import annotations
 
@@ -50,6 +53,8 @@ class Agent(Protocol):
     def batches(self, replay, start: int, prefetch: int) -> Iterator[Dict[str, Any]]: ...
 
     def update(self, batch: Dict[str, Any]) -> Dict[str, Any]: ...
+
+    def transfer_modules(self) -> List[str]: ...
 
     def load_pretrained(self, snapshot_state: dict) -> List[str]: ...
 
@@ -81,14 +86,46 @@ def make_method(table: Mapping[str, type], cfg, *dims):
     return table[name](cfg, *dims)
 
 
+def _snapshot_params(snapshot_state: dict) -> dict:
+    """The flat {name: tensor} of a snapshot's networks (an agent's state_dict, or a dict holding one
+    under "agent")."""
+    sd = snapshot_state.get("agent", snapshot_state)
+    return sd["nets"] if "nets" in sd else sd
+
+
+def _part(params: dict, name: str) -> dict:
+    prefix = name + "."
+    return {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+
+
+def module_mismatches(nets, snapshot_state: dict, names: List[str]) -> List[str]:
+    """Where the named submodules of `nets` and a snapshot's tensors differ, one line each: a module the
+    snapshot lacks, a tensor only one side has, a tensor whose shape differs. [] when every tensor fits.
+    Shapes only: `nets` may live on the meta device."""
+    params, out = _snapshot_params(snapshot_state), []
+    for name in names:
+        theirs = _part(params, name)
+        if not theirs:
+            out.append(f"the snapshot has no module {name!r}")
+            continue
+        ours = nets.get_submodule(name).state_dict()
+        for k in sorted(set(ours) | set(theirs)):
+            full = f"{name}.{k}"
+            if k not in theirs:
+                out.append(f"{full}: not in the snapshot")
+            elif k not in ours:
+                out.append(f"{full}: in the snapshot only")
+            elif tuple(ours[k].shape) != tuple(theirs[k].shape):
+                out.append(f"{full}: snapshot {tuple(theirs[k].shape)}, this config {tuple(ours[k].shape)}")
+    return out
+
+
 def copy_modules(nets, snapshot_state: dict, names: List[str], method: str) -> List[str]:
     """The fine-tuning hand-over of every backbone: load each named submodule of `nets` (an nn.ModuleDict)
     strictly from a snapshot (an agent's state_dict, or a dict holding one under "agent"). -> `names`."""
-    sd = snapshot_state.get("agent", snapshot_state)
-    params = sd["nets"] if "nets" in sd else sd
+    params = _snapshot_params(snapshot_state)
     for name in names:
-        prefix = name + "."
-        part = {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+        part = _part(params, name)
         if not part:
             raise KeyError(f"snapshot has no module {name!r} (method {method!r})")
         nets.get_submodule(name).load_state_dict(part, strict=True)

@@ -10,7 +10,7 @@ folder and what it learns from, and the only place in the package that names a b
               method contract, checkpoint and hand-over)
 
 Code that needs a backbone's property asks here (`get(cfg.backbone).obs`, `make_agent`, `methods_of`,
-`check_method`, `is_default`) and never compares `cfg.backbone` with a name. The agent contract that
+`check_method`, `check_suite`, `is_default`) and never compares `cfg.backbone` with a name. The agent contract that
 trainer.py, evaluate.py and checkpoint.py call is backbones/contract.py.
 
 This module sits on top of the backbone folders: it imports each one inside the row's functions (only when
@@ -34,8 +34,9 @@ class Backbone:
     name          the value of `backbone=`
     agent         factory (cfg, obs_spec, act_dim, num_embodiments, device) -> an agent (contract.Agent)
     methods       () -> {method name: class}: the backbone's method table
-    obs           the model.obs values it learns from ("pixels", "state"); the first is its default
-    learns_from   the same in words, for errors ("the state vector")
+    obs           the model.obs values it learns from ("pixels", "state"); the first is its default. A suite
+                  kind serves some of them (envs.registry.SuiteSpec.observations); `check_suite` refuses a
+                  (backbone, suite) pair that shares none
     config_dir    its YAML presets: configs/<config_dir>/ holds backbone.yaml (its schedule), preset/ and
                   method/; "" = configs/ itself (preset/, method/: the default backbone's); None = none
                   (the dataclass defaults, the suite's presets and the overrides alone)
@@ -49,7 +50,6 @@ class Backbone:
     agent: Callable[..., Any]
     methods: Callable[[], Mapping[str, type]]
     obs: Tuple[str, ...]
-    learns_from: str
     config_dir: Optional[str] = None
     compiles: bool = False
     reduced_precision: bool = False
@@ -106,6 +106,33 @@ def check_method(backbone: str, method: str) -> None:
         raise ValueError(f"method {method!r} is not implemented on backbone={backbone}; it runs on "
                          f"backbone={'|'.join(others)} (methods on {backbone}: {sorted(methods_of(backbone))})")
     raise ValueError(f"unknown method {method!r} for backbone={backbone}; choices: {sorted(methods_of(backbone))}")
+
+
+def backbones_for(suite) -> List[str]:
+    """The backbones that learn from an observation the suite (an envs.registry.SuiteSpec) serves."""
+    return [b for b, row in _ROWS.items() if set(row.obs) & set(suite.observations)]
+
+
+def check_suite(backbone: str, obs: str, suite) -> None:
+    """ValueError naming the backbones that do run `suite` when `backbone` learning from `obs` (model.obs)
+    cannot: the backbone must accept `obs` and the suite's kind must serve it."""
+    row = get(backbone)
+    if obs in row.obs and obs in suite.observations:
+        return
+    runs = [f"backbone={b} (model.obs={'|'.join(o for o in _ROWS[b].obs if o in suite.observations)})"
+            for b in backbones_for(suite)]
+    raise ValueError(f"backbone={backbone} with model.obs={obs} cannot run suite {suite.name}: {suite.kind} suites "
+                     f"serve model.obs={'|'.join(suite.observations)} only; {suite.name} runs on "
+                     f"{', '.join(runs) or 'no backbone'}")
+
+
+def __getattr__(name: str):
+    """BACKBONES (the registered names) and OBSERVATIONS ({name: obs}), read from the rows when asked."""
+    if name == "BACKBONES":
+        return names()
+    if name == "OBSERVATIONS":
+        return {b: row.obs for b, row in _ROWS.items()}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_agent(cfg, obs_spec, act_dim: int, num_embodiments: int, device):
@@ -181,11 +208,9 @@ def _drq_checks(cfg):
 
 
 register(Backbone("dreamer", agent=_dreamer_agent, methods=_dreamer_methods, obs=("pixels", "state"),
-                  learns_from="pixels or the state vector", config_dir="", compiles=True, reduced_precision=True,
+                  config_dir="", compiles=True, reduced_precision=True,
                   summary="DreamerV2: a world model, and an actor-critic that learns in its imagination"))
-register(Backbone("ddpg", agent=_ddpg_agent, methods=_ddpg_methods, obs=("state",), learns_from="the state vector",
-                  config_dir="ddpg", check_config=_ddpg_checks,
+register(Backbone("ddpg", agent=_ddpg_agent, methods=_ddpg_methods, obs=("state",), config_dir="ddpg", check_config=_ddpg_checks,
                   summary="state-based DDPG of the official code (the paper's state DMC tables)"))
-register(Backbone("drq", agent=_drq_agent, methods=_drq_methods, obs=("pixels",), learns_from="pixels",
-                  config_dir="drq", check_config=_drq_checks,
+register(Backbone("drq", agent=_drq_agent, methods=_drq_methods, obs=("pixels",), config_dir="drq", check_config=_drq_checks,
                   summary="DrQ from stacked pixels, a SAC with random shifts (the paper's Robosuite backbone)"))
