@@ -36,6 +36,7 @@ fork's algorithm at about 300 lines, with the hook (backbones/ppo/hook.py) and a
 """
 from __future__ import annotations
 
+import copy
 from collections import defaultdict
 from typing import Dict, List, Optional
 
@@ -225,7 +226,9 @@ class PPO:
 
     def load_state_dict(self, sd: dict) -> None:
         self.actor_critic.load_state_dict(sd["actor_critic"])
-        self.optimizer.load_state_dict(sd["optimizer"])
+        # a copy: Adam's load keeps same-device tensors as they are, which would tie this optimiser's moments
+        # to those of the object the state came from
+        self.optimizer.load_state_dict(copy.deepcopy(sd["optimizer"]))
         self.learning_rate = float(sd["learning_rate"])
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate
@@ -233,5 +236,5 @@ class PPO:
         self.perm_generator.set_state(sd["perm_generator"])
         self.action_generator.set_state(sd["action_generator"])
         h, s = sd["history"], self.storage
-        s.prev_obs, s.prev_actions, s.prev_dones = (h["obs"].to(s.device), h["actions"].to(s.device),
-                                                    h["dones"].to(s.device))
+        s.prev_obs, s.prev_actions, s.prev_dones = (h["obs"].to(s.device).clone(), h["actions"].to(s.device).clone(),
+                                                    h["dones"].to(s.device).clone())

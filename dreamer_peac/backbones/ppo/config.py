@@ -31,13 +31,13 @@ class PPOConfig:
     """backbone=ppo: PPO from states over N batched envs (issue 30, section "The backbone")."""
     # rollout
     num_envs: int = 4096             # the table's 4096 parallel envs (configs/ppo/preset/cpu.yaml: fewer)
-    steps_per_env: int = 24          # transitions per env per iteration (table; legged_robot_config.py:236)
+    steps_per_env: int = 24          # transitions per env per iteration (table; legged_robot_config.py:238)
     # update
     epochs: int = 5                  # num_learning_epochs (table; legged_robot_config.py:225)
     mini_batches: int = 4            # num_mini_batches (table; :226); num_envs * steps_per_env must divide
     clip: float = 0.2                # surrogate clip, also the value clip (table; ppo.py:194,200)
-    clipped_value_loss: bool = True  # use_clipped_value_loss (legged_robot_config.py:221)
-    value_coef: float = 1.0          # value_loss_coef (:220)
+    clipped_value_loss: bool = True  # use_clipped_value_loss (legged_robot_config.py:222)
+    value_coef: float = 1.0          # value_loss_coef (:221)
     entropy_coef: float = 0.01       # A1RoughCfgPPO / A1FieldCfgPPO (run); skills 0.0 (a1_jump_config.py:101)
     gamma: float = 0.99              # table; legged_robot_config.py:229
     lam: float = 0.95                # table; :230
