@@ -4,43 +4,52 @@ The PEAC paper's A1-disabled benchmark (Sec. 5, appendix "Isaacgym"; run in Isaa
 MuJoCo so that it runs on any machine. Built through :func:`envs.make_env` (suite kind ``"a1"``),
 which calls :func:`make_a1_env`. The tasks, terrains, rewards and falls are :mod:`envs.a1_tasks`.
 
-Robot: the A1 URDF shipped in the ``pybullet==3.2.7`` wheel (``pybullet_data/a1/``; see
-:func:`asset_dir`), compiled by MuJoCo through :class:`mujoco.MjSpec`, then edited in the spec:
+Robot (one builder, :func:`build_spec`, for this env and the batched env of :mod:`envs.a1_batch`): the
+A1 URDF shipped in the ``pybullet==3.2.7`` wheel (``pybullet_data/a1/``; see :func:`asset_dir`), compiled
+by MuJoCo through :class:`mujoco.MjSpec`, then edited in the spec as Robot Parkour Learning's A1 is set
+(github:ZiwenZhuang/parkour at 96317ac, ``a1_field_config.py``; docs/a1.md lists every value):
 
-* a free joint on the trunk; joints keep the URDF's ranges, no passive damping or friction (the URDF
-  has none), rotor armature 0.01 kg m^2 (so that the 5 ms step stays stable);
+* a free joint on the trunk; joints keep the URDF's ranges, no passive damping, friction or armature
+  (the reference's ``armature = 0``); no self-collision (the reference's ``self_collisions = 1``): robot
+  geoms have contype 1, conaffinity 0, the terrain contype 0, conaffinity 1;
 * 12 position actuators, one per joint (FR, FL, RR, RL legs; hip, thigh, calf each), force
-  ``tau = clip(KP (q_target - q) - KV qdot, -TAU_MAX, TAU_MAX)`` with KP = 100 N m/rad, KV = 2 N m s/rad,
-  TAU_MAX = 33.5 N m (the issue's values; the URDF's own effort limits are 20 / 55 N m);
-* a floor (checker texture), a directional light, a ``home`` keyframe (hip 0, thigh 0.9, calf -1.8
-  rad; feet on the floor) and a camera ``track`` that follows the trunk (MuJoCo's ``track`` mode:
-  fixed offset and orientation in the world frame) from behind-left, looking ahead along the track;
-* ``MAX_BOXES`` box geoms for the obstacles (:mod:`envs.a1_tasks`), moved and resized in place on
-  every reset (``geom_pos`` / ``geom_quat`` / ``geom_size`` and the broad-phase bounds
-  ``geom_rbound`` / ``geom_aabb``, which is what compiling a box of that size gives, see the tests);
-  unused boxes are parked below the floor. MuJoCo's collision mid-phase is off (its bounding-volume
-  tree would still hold the compiled boxes; :func:`build_spec`).
+  ``tau = KP (q_target - q) - KD qdot`` with KP = 50 N m/rad, KD = 1 N m s/rad and no force limit:
+  the reference clips the *target* once per 50 Hz step so that the torque at the current q, qdot is
+  within +-TORQUE_LIMIT = 25 N m (:func:`torque_clipped_targets`) and leaves the final torque unclipped;
+* semi-implicit Euler at 5 ms (the actuator forces are explicit, as the reference's PD torques computed
+  at every 5 ms physics step); a ``touch`` sensor on a site around the trunk box (base contact);
+* the scene: this env's floor plane (checker texture), a directional light, a ``home`` keyframe (the
+  default pose, feet on the floor), a camera ``track`` that follows the trunk (MuJoCo's ``track``
+  mode: fixed offset and orientation in the world frame) from behind-left, and ``MAX_BOXES`` box geoms
+  for the obstacles (:mod:`envs.a1_tasks`), moved and resized in place on every reset (``geom_pos`` /
+  ``geom_quat`` / ``geom_size`` and the broad-phase bounds ``geom_rbound`` / ``geom_aabb``, which is
+  what compiling a box of that size gives, see the tests); unused boxes are parked below the floor.
+  MuJoCo's collision mid-phase is off (its bounding-volume tree would still hold the compiled boxes).
+  ``scene="track"`` builds the batched env's scene instead: a height-field window and two crawl bars.
 
 Failed joint (embodiment ``i`` fails joint ``i``): its actuator's gain and bias parameters are zero,
 so the actuator force is exactly 0 whatever the action (ctrl = 0 would NOT be a failure: a position
 actuator then drives the joint to 0 at full torque). The joint has no passive torque either, so it
 swings freely, as in the paper's appendix ("the torque output of this joint is always 0").
 
-Control: actions a in [-1, 1]^12 set the joint targets ``q_target = clip(HOME + ACTION_SCALE a,
-joint range)`` (ACTION_SCALE = 0.5 rad), held for ``SUBSTEPS`` = 4 physics steps of 5 ms: one control
-step at 50 Hz. An agent step repeats the action ``action_repeat`` control steps (default 1: the
-``configs/suite/a1_disabled.yaml`` setting; rewards summed; one frame rendered per agent step). An
-episode is ``episode_frames`` control steps (default 1000: 20 s), then ``truncated=True``; a fall
-(:func:`envs.a1_tasks.fell`) ends it earlier with ``terminated=True``.
+Control: actions a in [-1, 1]^12 set the joint targets ``q_target = HOME + clip(ACTION_SCALE a, torque
+rule)`` (ACTION_SCALE = 0.5 rad, HOME the reference's default pose), held for ``SUBSTEPS`` = 4 physics
+steps of 5 ms: one control step at 50 Hz. An agent step repeats the action ``action_repeat`` control
+steps (default 1: the ``configs/suite/a1_disabled.yaml`` setting; rewards summed; one frame rendered
+per agent step). An episode is ``episode_frames`` control steps (default 1000: 20 s), then
+``truncated=True``; a fall (:func:`envs.a1_tasks.fell`) ends it earlier with ``terminated=True``.
 
 Observations: ``image`` (3, S, S) uint8 from the ``track`` camera; ``embodiment_id``; with
 ``obs_state=True`` also ``state`` float32 (45,): joint positions minus HOME (12), joint velocities
 (12), gravity in the trunk frame (3), trunk linear and angular velocity in the trunk frame (3 + 3),
-the previous action (12). The failed joint is not in the observation.
+the previous action (12). The failed joint is not in the observation. (The batched env observes the
+reference's 48 proprioceptive values instead, :func:`envs.a1_batch`.)
 
-Terrain: the task's own (:data:`envs.a1_tasks.TERRAINS`); ``reward_free=True`` (pre-training) uses
-the pre-training terrain, flat ground with random steps, bars and slots, whatever the task (the issue:
-"pre-training is reward-free on flat ground with random obstacles"); ``terrain=`` overrides both.
+Terrain: the task's own (:data:`envs.a1_tasks.TERRAINS`, the box layouts of the Dreamer suites);
+``reward_free=True`` (pre-training) uses the pre-training terrain, flat ground with random steps, bars
+and slots, whatever the task; ``terrain=`` overrides both. Reward: the shaped reward of
+:func:`envs.a1_tasks.reward` (the reference's reward terms need its barrier tracks and velocity
+commands: the batched env).
 
 Look: the fast look by default (the collision primitives only, no shadows, no reflections, no
 multisample anti-aliasing): ~5 ms a 64x64 frame on a CPU (``benchmarks/a1_render.py``).
@@ -69,9 +78,13 @@ URDF_PARTS = ("hip", "upper", "lower")            # the URDF's joint names: FR_u
 JOINT_NAMES = tuple(f"{leg}_{p}_joint" for leg in LEGS for p in URDF_PARTS)
 JOINT_LABELS = tuple(f"{leg}_{p}" for leg in LEGS for p in PARTS)   # FR_hip, FR_thigh, ...
 NUM_JOINTS = 12
-HOME = np.array([0.0, 0.9, -1.8] * 4)             # rad, per joint in JOINT_NAMES order
-KP, KV, TAU_MAX = 100.0, 2.0, T.TAU_MAX
-ARMATURE = 0.01
+# The reference's default pose (a1_config.py: hips +-0.1 (left +), thighs 0.8 front / 1.0 rear, calves
+# -1.5), in this model's joint order FR, FL, RR, RL (the reference's is FL, FR, RL, RR)
+HOME = np.array([-0.1, 0.8, -1.5, 0.1, 0.8, -1.5, -0.1, 1.0, -1.5, 0.1, 1.0, -1.5])
+KP, KD = 50.0, 1.0                                # N m/rad, N m s/rad (a1_field_config.py)
+KV = KD
+TORQUE_LIMIT = 25.0                               # N m: the target clip's bound (torque_limits = 25)
+ARMATURE = 0.0                                    # the reference's armature
 ACTION_SCALE = 0.5                                # rad per unit action
 TIMESTEP = 0.005                                  # s
 SUBSTEPS = 4                                      # 4 x 5 ms = 20 ms: 50 Hz control
@@ -82,6 +95,8 @@ CAMERA = "track"
 CAMERA_OFFSET = (-1.0, 0.6, 0.6)                  # from the trunk, world frame (behind, left, up)
 CAMERA_LOOK_AT = (0.6, 0.0, -0.2)                 # the point it looks at, from the trunk
 CAMERA_FOVY = 60.0
+TOUCH_SENSOR = "trunk_touch"                      # normal force of the trunk's contacts (N)
+NUM_CRAWL_BARS = 2                                # bar boxes of the batched env's window
 INIT_NOISE = 0.05                                 # rad, uniform noise on the home joint angles
 TRUNK_RGBA = [0.12, 0.12, 0.14, 1.0]
 LEG_RGBA = [0.95, 0.50, 0.10, 1.0]
@@ -180,22 +195,90 @@ def _robot_spec(meshes: bool):
     return mujoco.MjSpec.from_string(text)
 
 
+def torque_clipped_targets(actions_scaled: np.ndarray, q_rel: np.ndarray, qd: np.ndarray,
+                           strength=1.0) -> np.ndarray:
+    """The reference's joint targets minus HOME (``legged_robot_noisy.py``
+    ``clip_position_action_by_torque_limit``): the scaled action is clipped so that the PD torque at the
+    current joint state, ``KP (scaled - q_rel) - KD qd``, is within +-TORQUE_LIMIT, then multiplied by
+    the motor strength (domain randomisation; 1 without it). All arrays broadcast: (..., 12)."""
+    low = (-TORQUE_LIMIT + KD * qd) / KP + q_rel
+    high = (TORQUE_LIMIT + KD * qd) / KP + q_rel
+    return strength * np.clip(actions_scaled, low, high)
+
+
+def pd_torques(targets: np.ndarray, q: np.ndarray, qd: np.ndarray,
+               working: Optional[np.ndarray] = None) -> np.ndarray:
+    """The actuators' torques ``KP (targets - q) - KD qd`` (the position actuators' law); ``working``
+    (..., 12) is 0 for a failed joint (its torque is exactly 0) and 1 otherwise."""
+    tau = KP * (targets - q) - KD * qd
+    return tau if working is None else tau * working
+
+
+def _add_robot(spec, failed_joint: Optional[int], meshes: bool) -> float:
+    """The robot part of :func:`build_spec` (module doc); returns the trunk's home height."""
+    mujoco = _mujoco()
+    trunk = spec.body("trunk")
+    trunk.add_freejoint(name="root")
+    z0 = home_height()
+    trunk.pos = [0.0, 0.0, z0]
+    for g in list(spec.geoms):
+        body = g.parent.name if g.parent is not None else ""
+        if body == "imu_link":
+            spec.delete(g)          # a 1 mm marker box
+            continue
+        if body in ("world", ""):
+            continue
+        g.rgba = TRUNK_RGBA if body == "trunk" else LEG_RGBA
+        g.contype, g.conaffinity = 1, 0             # touches the terrain, never itself
+        if meshes and g.type != mujoco.mjtGeom.mjGEOM_MESH:
+            g.group = 3             # collision primitives hidden behind the visual meshes
+    box = next(g for g in spec.geoms if g.parent is not None and g.parent.name == "trunk"
+               and g.type == mujoco.mjtGeom.mjGEOM_BOX)
+    site = trunk.add_site(name=TOUCH_SENSOR, type=mujoco.mjtGeom.mjGEOM_BOX,
+                          size=[float(v) * 1.05 for v in box.size], pos=list(box.pos), group=4)
+    spec.add_sensor(name=TOUCH_SENSOR, type=mujoco.mjtSensor.mjSENS_TOUCH,
+                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site.name)
+    for j, name in enumerate(JOINT_NAMES):
+        jnt = spec.joint(name)
+        jnt.armature = ARMATURE
+        jnt.damping = [0.0, 0.0, 0.0]
+        jnt.frictionloss = 0.0
+        act = spec.add_actuator(name=JOINT_LABELS[j], target=name,
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=KP, kv=KD)
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        if failed_joint is not None and j == int(failed_joint):
+            act.gainprm = [0.0] * len(act.gainprm)     # force = gain * ctrl + bias = 0
+            act.biasprm = [0.0] * len(act.biasprm)
+    return z0
+
+
 def build_spec(failed_joint: Optional[int], floor_z: float = 0.0, meshes: bool = False,
-               image_size: int = 64):
-    """The MjSpec of the scene (module doc); ``failed_joint``: index in JOINT_NAMES, or None."""
+               image_size: int = 64, scene: str = "boxes", hfield_samples: int = 81,
+               hfield_scale: float = 0.025):
+    """The MjSpec of the scene (module doc); ``failed_joint``: index in JOINT_NAMES, or None.
+
+    ``scene="boxes"``: this env's floor and obstacle boxes. ``scene="track"``: the batched env's
+    (:mod:`envs.a1_batch`): a height field ``terrain`` of ``hfield_samples`` x ``hfield_samples``
+    samples ``hfield_scale`` m apart (a window of the barrier tracks, moved with the robot) and
+    NUM_CRAWL_BARS boxes ``bar<i>`` that collide with nothing (the reference's virtual crawl bars)."""
     mujoco = _mujoco()
     if failed_joint is not None and not 0 <= int(failed_joint) < NUM_JOINTS:
         raise ValueError(f"failed_joint must be in 0..{NUM_JOINTS - 1} or None, got {failed_joint!r}")
+    if scene not in ("boxes", "track"):
+        raise ValueError(f"scene must be 'boxes' or 'track', got {scene!r}")
     spec = _robot_spec(meshes)
     # the URDF parser has already dropped (or, with meshes, kept) the visual geoms; compiling with
     # discardvisual would also drop this scene's materials and textures
     spec.compiler.discardvisual = False
     spec.modelname = "a1_disabled"
     spec.option.timestep = TIMESTEP
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # The obstacle boxes are resized in place on every reset (place_boxes). The mid-phase would prune
-    # them with the bounding-volume tree compiled for the parked boxes (the robot then walks through
-    # them), so it is off; with 9 static geoms and 1-2 geoms per robot body it saves nothing here.
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    # The obstacle boxes / the height-field window are moved in place (place_boxes, the batched
+    # env's window). The mid-phase would prune them with the bounding-volume tree compiled for their
+    # first place (the robot then walks through them), so it is off; with a few static geoms and 1-2
+    # geoms per robot body it saves nothing here.
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
     vis = spec.visual
     vis.quality.shadowsize = 0              # no shadow map
@@ -221,46 +304,32 @@ def build_spec(failed_joint: Optional[int], floor_z: float = 0.0, meshes: bool =
     spec.add_material(name="pit", rgba=[0.12, 0.10, 0.10, 1.0], reflectance=0.0)
 
     world = spec.worldbody
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[60.0, 60.0, 0.1],
-                   pos=[0.0, 0.0, float(floor_z)], material="grid" if floor_z == 0 else "pit")
     world.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, 0, 4],
                     dir=[0.3, 0.2, -1.0], castshadow=False, diffuse=[0.6, 0.6, 0.6])
-    for i in range(T.MAX_BOXES):
-        world.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.01, 0.01],
-                       pos=[0.0, 0.0, PARK_Z], material="obstacle")
+    if scene == "boxes":
+        world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[60.0, 60.0, 0.1],
+                       pos=[0.0, 0.0, float(floor_z)], material="grid" if floor_z == 0 else "pit",
+                       contype=0, conaffinity=1)
+        for i in range(T.MAX_BOXES):
+            world.add_geom(name=f"box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.01, 0.01],
+                           pos=[0.0, 0.0, PARK_Z], material="obstacle", contype=0, conaffinity=1)
+    else:
+        n = check_int("hfield_samples", hfield_samples, 3)
+        half = (n - 1) * float(hfield_scale) / 2
+        hf = spec.add_hfield(name="terrain", nrow=n, ncol=n, size=[half, half, 1.0, 0.5])
+        hf.userdata = [0.0] * (n * n)
+        world.add_geom(name="terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain",
+                       material="grid", contype=0, conaffinity=1)
+        for i in range(NUM_CRAWL_BARS):
+            world.add_geom(name=f"bar{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.01, 0.01],
+                           pos=[0.0, 0.0, PARK_Z], material="obstacle", rgba=[0.8, 0.7, 0.45, 0.5],
+                           contype=0, conaffinity=0)
 
-    trunk = spec.body("trunk")
-    trunk.add_freejoint(name="root")
-    z0 = home_height()
-    trunk.pos = [0.0, 0.0, z0]
-    trunk.add_camera(name=CAMERA, mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK, pos=list(CAMERA_OFFSET),
-                     quat=list(_look_quat(CAMERA_OFFSET, CAMERA_LOOK_AT)), fovy=CAMERA_FOVY)
-    for g in list(spec.geoms):
-        body = g.parent.name if g.parent is not None else ""
-        if body == "imu_link":
-            spec.delete(g)          # a 1 mm marker box
-            continue
-        if body in ("world", ""):
-            continue
-        g.rgba = TRUNK_RGBA if body == "trunk" else LEG_RGBA
-        if meshes and g.type != mujoco.mjtGeom.mjGEOM_MESH:
-            g.group = 3             # collision primitives hidden behind the visual meshes
-
-    for j, name in enumerate(JOINT_NAMES):
-        jnt = spec.joint(name)
-        jnt.armature = ARMATURE
-        jnt.damping = [0.0, 0.0, 0.0]
-        jnt.frictionloss = 0.0
-        act = spec.add_actuator(name=JOINT_LABELS[j], target=name,
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_position(kp=KP, kv=KV)
-        act.ctrlrange = list(jnt.range)
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.forcerange = [-TAU_MAX, TAU_MAX]
-        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        if failed_joint is not None and j == int(failed_joint):
-            act.gainprm = [0.0] * len(act.gainprm)     # force = gain * ctrl + bias = 0
-            act.biasprm = [0.0] * len(act.biasprm)
+    z0 = _add_robot(spec, failed_joint, meshes)
+    spec.body("trunk").add_camera(name=CAMERA, mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK,
+                                  pos=list(CAMERA_OFFSET),
+                                  quat=list(_look_quat(CAMERA_OFFSET, CAMERA_LOOK_AT)),
+                                  fovy=CAMERA_FOVY)
     spec.add_key(name="home", qpos=[0.0, 0.0, z0, 1.0, 0.0, 0.0, 0.0] + list(HOME), ctrl=list(HOME))
     return spec
 
@@ -391,9 +460,11 @@ class A1Env(ClosesOnDelete, EmbodimentEnv):
         return self._trunk
 
     def targets(self, action) -> np.ndarray:
-        """Joint targets (12,) for a unified action: clip(HOME + ACTION_SCALE a, joint range)."""
+        """Joint targets (12,) for a unified action at the current joint state: HOME + the scaled
+        action ACTION_SCALE a clipped by the reference's torque rule (:func:`torque_clipped_targets`)."""
         a = np.clip(self.projector.to_native(np.clip(np.asarray(action, np.float64), -1, 1)), -1, 1)
-        return np.clip(HOME + ACTION_SCALE * a, self._jnt_lo, self._jnt_hi)
+        q, qd = self.data.qpos[7:], self.data.qvel[6:]
+        return HOME + torque_clipped_targets(ACTION_SCALE * a, q - HOME, qd)
 
     def task_reward(self) -> float:
         """The task's reward in the current physics state (:func:`envs.a1_tasks.reward`)."""
@@ -446,9 +517,9 @@ class A1Env(ClosesOnDelete, EmbodimentEnv):
     def step(self, action):
         a = self._checked_action(action)
         mj, m, d = self._mj, self.model, self.data
-        d.ctrl[:] = self.targets(a)
         reward, reason = 0.0, None
         for _ in range(self._action_repeat):
+            d.ctrl[:] = self.targets(a)          # the torque rule reads the joint state once a step
             mj.mj_step(m, d, nstep=SUBSTEPS)
             if not self.reward_free:
                 reward += self.task_reward()

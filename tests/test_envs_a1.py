@@ -125,17 +125,33 @@ def test_each_failure_changes_the_trunk_motion():
 # Actions, observations, episodes
 # ---------------------------------------------------------------------------------------------
 def test_action_mapping():
-    from envs.a1 import ACTION_SCALE, HOME
+    """targets = HOME + clip(0.5 a, torque rule): the reference's target clip at the current q, qdot."""
+    import mujoco
+    from envs.a1 import ACTION_SCALE, HOME, KD, KP, TORQUE_LIMIT
     env = physics_env(0)
     env.reset(seed=0)
-    lo, hi = env.model.jnt_range[1:, 0], env.model.jnt_range[1:, 1]
+    env.data.qpos[7:] = HOME
+    env.data.qvel[:] = 0.0
+    mujoco.mj_forward(env.model, env.data)
     np.testing.assert_allclose(env.targets(np.zeros(12)), HOME)
-    np.testing.assert_allclose(env.targets(np.ones(12)), np.clip(HOME + ACTION_SCALE, lo, hi))
-    np.testing.assert_allclose(env.targets(-np.ones(12)), np.clip(HOME - ACTION_SCALE, lo, hi))
+    # at the home pose and at rest the torque rule allows +-25/50 = +-0.5 rad: a = +-1 is not clipped
+    np.testing.assert_allclose(env.targets(np.ones(12)), HOME + ACTION_SCALE)
+    np.testing.assert_allclose(env.targets(-np.ones(12)), HOME - ACTION_SCALE)
     np.testing.assert_allclose(env.targets(5 * np.ones(12)), env.targets(np.ones(12)))  # clipped
+    # 0.3 rad past home: a = -1 (0.8 rad back) would ask 40 N m, so the target is clipped to 25 N m
+    env.data.qpos[7:] = HOME + 0.3
+    env.data.qvel[6:] = 2.0
+    mujoco.mj_forward(env.model, env.data)
+    t = env.targets(-np.ones(12))
+    np.testing.assert_allclose(KP * (t - env.data.qpos[7:]) - KD * env.data.qvel[6:], -TORQUE_LIMIT)
+    env.reset(seed=0)
     a = np.linspace(-1, 1, 12).astype(np.float32)
+    q, qd = env.data.qpos[7:].copy(), env.data.qvel[6:].copy()
     env.step(a)
-    np.testing.assert_allclose(env.data.ctrl, np.clip(HOME + ACTION_SCALE * a, lo, hi), rtol=1e-6)
+    low = HOME + np.maximum(ACTION_SCALE * a, (-TORQUE_LIMIT + KD * qd) / KP + q - HOME)
+    np.testing.assert_allclose(env.data.ctrl, np.minimum(low, HOME + (TORQUE_LIMIT + KD * qd) / KP
+                                                         + q - HOME), rtol=1e-6)
+    assert np.all(np.abs(KP * (env.data.ctrl - q) - KD * qd) <= TORQUE_LIMIT + 1e-9)
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(11, np.float32))
     with pytest.raises(ValueError, match="non-finite"):
