@@ -69,6 +69,12 @@ egl_prefix() {   # $1: bundle dir. Unpacks its .debs into .venv/egl (no root), w
   local libdir
   libdir=$(dirname "$(find "$prefix" -name 'libGLdispatch.so.0' -print -quit)")
   libdir=$(cd "$libdir" && pwd)
+  # the unversioned names too (libEGL.so -> libEGL.so.1, ...): PyOpenGL asks for libEGL.so first, and a
+  # system copy of that name would otherwise win over LD_LIBRARY_PATH's libEGL.so.1
+  local so
+  for so in "$libdir"/lib*.so.[0-9]; do
+    [ -e "${so%.[0-9]}" ] || ln -s "$(basename "$so")" "${so%.[0-9]}"
+  done
   local env_sh="$prefix/env.sh" system_egl=0 vendor_file="" nvidia_lib="" ldconfig libs
   # what the node's loader knows (ldconfig is in /sbin, outside a user's PATH on Debian)
   ldconfig=$(command -v ldconfig || ls /sbin/ldconfig /usr/sbin/ldconfig 2>/dev/null | head -n 1 || true)

@@ -1,15 +1,35 @@
 """One go on a CUDA GPU: the CUDA-only tests, update speed per precision, EGL collection, a pre-training
-slice, and the CUDA code paths that nothing else runs; bounded to about 8 minutes.
+slice, and the CUDA code paths that nothing else runs; one command of at most 10 minutes.
 
-    python benchmarks/gpu_check.py                 # on a CUDA machine: at most --budget-s (480 s), one table
+    python benchmarks/gpu_check.py                 # on a CUDA machine: at most --budget-s (560 s), one table
+    python benchmarks/gpu_check.py --cache-dir ~/.cache/peac-compile   # keep the compile caches for next time
+    python benchmarks/gpu_check.py --limit update_compile=400 --budget-s 900   # more time for a cold compile
     python benchmarks/gpu_check.py --smoke         # CPU, tiny sizes: the same code paths (a minute or two)
     python benchmarks/gpu_check.py --out gpu.json  # also write the rows as JSON
 
 Each row is measured, or says why not ("skipped: ..." / "error: ..."); one failing row never stops the
-others. Every row but the first runs in a child process of its own with a time limit (ROW_LIMIT_S, cut
-to what is left of --budget-s): a CUDA error that sticks to a context (a device-side assert, an illegal
-address) or a hang ends that row only ("error: timed out after N s"), and the next row starts on a
-fresh context. The limits add up to the budget, so the check ends within it whatever happens.
+others. Every row but the first runs in a child process of its own with a time limit (ROW_LIMIT_S, each
+settable with --limit NAME=S, cut to what is left of --budget-s): a CUDA error that sticks to a context
+(a device-side assert, an illegal address) or a hang ends that row only ("error: timed out after N s"),
+and the next row starts on a fresh context. The default limits add up to the default budget, so the
+check ends within it whatever happens; a row with under MIN_ROW_S left is skipped and says so.
+
+The compile row's limit (240 s) is sized for a cold compile: inductor + Triton compile the 50-step
+observe loop, the imagination rollout and their backward graphs (thousands of FX nodes at the paper
+preset), then CUDA graphs are captured. `--cache-dir DIR` points TORCHINDUCTOR_CACHE_DIR (DIR/inductor:
+FX-graph and autograd caches) and TRITON_CACHE_DIR (DIR/triton: the compiled kernels) there for every
+child, so a second run on a machine that keeps DIR (a home or project folder on a cluster) skips the
+kernel compiles; the compile row reports whether the cache held anything before it ran.
+
+Rendering: MUJOCO_GL through the project's own choice (envs/rendering.py ensure_backend: a MUJOCO_GL
+the user set, else EGL, then OSMesa, each probed in a child process), made once here and inherited by
+every row; with no working backend the rows that render (collect, slice, paths) are skipped with the
+reason.
+
+At the end: the projected wall-clock of a 2M-frame paper pre-training (PROJECT_FRAMES) for the eager
+and the compiled update (section `projection`): eager = 2M / the slice's frames/s; compiled = the same
+with each update's time replaced by the compile row's (per frame: 1/fps - u * t_eager + u * t_compiled,
+u = updates per frame, t = full_update_ms of the bf16 eager and compiled rows).
 
 Sections:
 1. tests    pytest on the tests that need CUDA: those marked `cuda`, and those with a skipif whose
@@ -18,7 +38,8 @@ Sections:
             uint8 frames: fp32 with TF32 off (IEEE fp32, what the parity harness compares), fp32 with
             TF32 on (matmuls and convolutions in TF32, what a user wants on Ampere and later), bf16,
             fp16 (+GradScaler), then bf16 with train.compile=true, which also times the compiled policy
-            at the acting batch sizes (1 and 5 observations, walker_mass's env count):
+            at the acting batch size (5 observations, walker_mass's env count; --acting 1,5 adds more,
+            each one compile and CUDA-graph capture more):
               full_update_ms = median wall ms of `agent.update` (after warm-up),
               wm_share       = wm_ms / full_update_ms, wm_ms = the median of the world-model part alone,
               peak_mem_mb    = torch.cuda.max_memory_allocated over that configuration,
@@ -26,11 +47,11 @@ Sections:
               acting_ms_bN   = median ms of agent.policy on N observations (compile row).
 3. collect  frames/s of envs.vector.VectorEnv with 1, 4, 8 workers (walker mass 1.0, 64x64, action repeat
             2, random actions); a frame = one control step. `gl_renderer` / `gl_vendor` are the GL
-            strings of the context the workers render in (MUJOCO_GL=egl is preset, which skips the
-            backend probe: where a container lacks NVIDIA's graphics capability EGL falls back to Mesa's
-            software renderer, "llvmpipe", and the row says so in its status); `egl_device` is the
-            MUJOCO_EGL_DEVICE_ID the run chose (envs/rendering.py assign_egl_device).
-4. slice    `dreamer-peac pretrain method=peac_lbs preset=paper` for 6k frames (1k seed frames, so 500
+            strings of the context the workers render in (the backend ensure_backend chose: where a
+            container lacks NVIDIA's graphics capability EGL falls back to Mesa's software renderer,
+            "llvmpipe", and the row says so in its status); `egl_device` is the MUJOCO_EGL_DEVICE_ID
+            the run chose (envs/rendering.py assign_egl_device).
+4. slice    `dreamer-peac pretrain method=peac_lbs preset=paper` for 4k frames (1k seed frames, so 300
             updates; one worker process per embodiment, env.parallel=true): frames/s and updates/s after
             the seed frames (from metrics.jsonl), and the projected wall-clock of 2M frames = 2M / that
             frames/s (the goal: <= 2 h on one H100). Short enough for the budget; the first logged
@@ -66,12 +87,17 @@ sys.path.insert(0, str(ROOT))
 
 Row = Dict[str, object]
 
-# seconds per row on a CUDA machine; they add up to DEFAULT_BUDGET_S (8 minutes)
-ROW_LIMIT_S = {"tests": 75, "update": 25, "update_compile": 70, "collect": 20, "slice": 75,
-               "paths_fp16_resume": 40, "paths_finetune": 30, "paths_async": 30}
-DEFAULT_BUDGET_S = 480
+# seconds per row on a CUDA machine (--limit NAME=S); the rows they bound add up to DEFAULT_BUDGET_S:
+# tests + 4 x update + update_compile + 3 x collect + slice + the three paths = 556 s, under 10 minutes
+ROW_LIMIT_S = {"tests": 50, "update": 18, "update_compile": 240, "collect": 12, "slice": 72,
+               "paths_fp16_resume": 32, "paths_finetune": 24, "paths_async": 30}
+ROW_COUNTS = {"tests": 1, "update": 4, "update_compile": 1, "collect": 3, "slice": 1, "paths_fp16_resume": 1,
+              "paths_finetune": 1, "paths_async": 1}
+DEFAULT_BUDGET_S = 560
+MIN_ROW_S = 5             # a row with less than this left of the budget is skipped
 SMOKE_ROW_LIMIT_S = 300   # a loaded CPU; the smoke run has no budget
 SOFTWARE_GL = ("llvmpipe", "softpipe", "swrast", "software")
+PROJECT_FRAMES = 2_000_000  # the paper's pre-training length
 
 
 def row(section: str, case: str, **values) -> Row:
@@ -174,21 +200,6 @@ def cuda_tests(paths: List[str], timeout: float) -> Row:
 # ----------------------------------------------------------------------------------------------
 # 2. Update speed
 # ----------------------------------------------------------------------------------------------
-def set_tf32(on: bool) -> str:
-    """TF32 for fp32 matmuls and convolutions on CUDA (torch's fp32_precision API; its legacy allow_tf32
-    flags where that API is missing). -> the setting as torch reports it."""
-    import torch
-
-    mode = "tf32" if on else "ieee"
-    if hasattr(torch.backends.cuda.matmul, "fp32_precision"):
-        torch.backends.cuda.matmul.fp32_precision = mode
-        torch.backends.cudnn.conv.fp32_precision = mode
-        return f"matmul={torch.backends.cuda.matmul.fp32_precision} conv={torch.backends.cudnn.conv.fp32_precision}"
-    torch.backends.cuda.matmul.allow_tf32 = on
-    torch.backends.cudnn.allow_tf32 = on
-    return f"allow_tf32={on}"
-
-
 def wm_step(agent, batch) -> None:
     """The world-model part of an update alone: losses, backward into the "wm" group, clip, Adam."""
     import torch
@@ -244,6 +255,8 @@ def update_speed(preset: str, batch: int, length: int, precision: str, compile_:
     device = torch.device(device_name)
     out: Dict[str, object] = {"status": "ok"}
     if tf32 is not None:
+        from dreamer_peac.precision import set_tf32
+
         out["tf32"] = set_tf32(tf32)
     cfg = load_config([f"preset={preset}", "method=peac_lbs", "phase=pretrain", f"train.precision={precision}",
                        f"train.compile={str(compile_).lower()}", f"train.device={device.type}"])
@@ -481,38 +494,149 @@ class Budget:
         return min(want_s, self.total_s - (time.time() - self.t0))
 
 
+def parse_limits(items: List[str]) -> Dict[str, float]:
+    """--limit NAME=S (repeatable, or comma-separated) -> ROW_LIMIT_S with those replaced."""
+    limits = dict(ROW_LIMIT_S)
+    for item in ",".join(items).split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        name = name.strip()
+        if name not in ROW_LIMIT_S:
+            raise ValueError(f"--limit {item}: unknown row {name!r}; rows: {', '.join(ROW_LIMIT_S)}")
+        try:
+            limits[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--limit {item}: give NAME=SECONDS, e.g. update_compile=400") from None
+        if limits[name] <= 0:
+            raise ValueError(f"--limit {item}: the limit must be positive")
+    return limits
+
+
+def planned_s(limits: Dict[str, float]) -> float:
+    """The sum of the row limits over the rows a full check runs (ROW_COUNTS)."""
+    return sum(limits[k] * n for k, n in ROW_COUNTS.items())
+
+
+def use_cache_dir(cache_dir: Path) -> Dict[str, object]:
+    """Point the inductor and Triton caches of this process and its children into `cache_dir`.
+    -> {"cache_dir", "cache_files_before"} (0: a cold compile)."""
+    cache_dir = cache_dir.expanduser().resolve()
+    inductor, triton = cache_dir / "inductor", cache_dir / "triton"
+    for d in (inductor, triton):
+        d.mkdir(parents=True, exist_ok=True)
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(inductor)
+    os.environ["TRITON_CACHE_DIR"] = str(triton)
+    files = sum(1 for d in (inductor, triton) for f in d.rglob("*") if f.is_file())
+    return {"cache_dir": str(cache_dir), "cache_files_before": files}
+
+
+def choose_backend() -> Dict[str, object]:
+    """MUJOCO_GL through envs/rendering.py (a user's MUJOCO_GL, else EGL then OSMesa, probed), set here so
+    that every row's child inherits it. -> {"backend", "line"} or {"backend": None, "problem"}."""
+    from envs.rendering import RenderBackendError, ensure_backend
+
+    lines: List[str] = []
+    try:
+        backend = ensure_backend(log=lines.append)
+    except RenderBackendError as exc:
+        return {"backend": None, "problem": str(exc).replace("\n", " ")[:300]}
+    return {"backend": backend, "line": "; ".join(lines)}
+
+
+def projection(rows: List[Row], slice_precision: str, frames: int = PROJECT_FRAMES) -> Row:
+    """The projected wall-clock of a `frames`-frame pre-training, eager and compiled (module docstring)."""
+    out = row("projection", f"{frames / 1e6:g}M-frame pre-training, paper preset (from the slice and update rows)")
+    sl = next((r for r in rows if r["section"] == "slice" and "frames_per_s" in r), None)
+    if sl is None:
+        out["status"] = "skipped: no slice measurement (its row did not run or failed)"
+        return out
+    fps, ups = float(sl["frames_per_s"]), float(sl["updates_per_s"])
+    u = ups / fps                                         # updates per frame
+    out.update(status="ok", eager_h=round(frames / fps / 3600, 2), updates_per_frame=round(u, 4))
+
+    def update_ms(compiled: bool) -> Optional[float]:
+        for r in rows:
+            if (r["section"] == "update" and "full_update_ms" in r and r["case"].startswith("paper ")
+                    and f" {slice_precision}" in r["case"] and r["case"].endswith(f"compile={compiled}")
+                    and "TF32" not in r["case"]):
+                return float(r["full_update_ms"])
+        return None
+
+    eager, compiled = update_ms(False), update_ms(True)
+    if eager is None or compiled is None:
+        which = "eager" if eager is None else "compiled"
+        out["compiled_h"] = f"skipped: no paper-preset {slice_precision} {which} update row measured"
+        return out
+    per_frame_s = 1.0 / fps - u * eager / 1000 + u * compiled / 1000
+    if per_frame_s <= 0:
+        out["compiled_h"] = "skipped: the slice's frame time is below its update time (inconsistent rows)"
+        return out
+    out.update(compiled_h=round(frames * per_frame_s / 3600, 2), eager_update_ms=eager, compiled_update_ms=compiled)
+    return out
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    limits_help = ", ".join(f"{k}={v:g}" + (f" (x{ROW_COUNTS[k]})" if ROW_COUNTS[k] > 1 else "")
+                            for k, v in ROW_LIMIT_S.items())
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                epilog=f"Row limits (s): {limits_help}; they add up to {planned_s(ROW_LIMIT_S):g} s.")
     p.add_argument("--smoke", action="store_true", help="CPU, tiny sizes: checks the script works")
     p.add_argument("--out", type=Path, help="also write the rows as JSON here")
     p.add_argument("--sections", default="tests,update,collect,slice,paths",
                    help="comma-separated subset of tests,update,collect,slice,paths")
     p.add_argument("--budget-s", type=float, default=DEFAULT_BUDGET_S,
-                   help=f"the whole check's time limit on a GPU (default {DEFAULT_BUDGET_S}); rows past it are skipped")
+                   help=f"the whole check's time limit on a GPU (default {DEFAULT_BUDGET_S}); each row's limit is "
+                        f"cut to what is left, and a row with under {MIN_ROW_S} s left is skipped")
+    p.add_argument("--limit", action="append", default=[], metavar="ROW=S",
+                   help=f"a row's time limit in seconds (repeatable or comma-separated; rows and defaults: "
+                        f"{limits_help}); e.g. --limit update_compile=400 for a slow cold compile")
+    p.add_argument("--cache-dir", type=Path,
+                   help="keep the inductor and Triton compile caches here (TORCHINDUCTOR_CACHE_DIR=DIR/inductor, "
+                        "TRITON_CACHE_DIR=DIR/triton), so that a later run skips the kernel compiles")
+    p.add_argument("--acting", default="5",
+                   help="the acting batch sizes the compile row times the compiled policy at (default 5, the "
+                        "env count of walker_mass; each size is one more compile and CUDA-graph capture)")
     p.add_argument("--child", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
         return child_main(args.child)
+    try:
+        limits = parse_limits(args.limit)
+        acting = [int(x) for x in args.acting.split(",") if x.strip()]
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.budget_s <= 0:
+        p.error("--budget-s must be positive")
+    sections = set(args.sections.split(","))
+    unknown = sections - {"tests", "update", "collect", "slice", "paths"}
+    if unknown:
+        p.error(f"unknown sections {sorted(unknown)}; choose from tests,update,collect,slice,paths")
     import torch
 
     cuda = torch.cuda.is_available()
     if not cuda and not args.smoke:
         print("no CUDA device: run with --smoke on a CPU (tiny sizes) or on a CUDA machine", file=sys.stderr)
         return 2
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    sections = set(args.sections.split(","))
-    unknown = sections - {"tests", "update", "collect", "slice", "paths"}
-    if unknown:
-        p.error(f"unknown sections {sorted(unknown)}; choose from tests,update,collect,slice,paths")
     device = "cuda" if cuda and not args.smoke else "cpu"
     budget = Budget(None if args.smoke else args.budget_s)
     t_start = time.time()
+    cache = use_cache_dir(args.cache_dir) if args.cache_dir else {}
+    render = choose_backend() if sections & {"collect", "slice", "paths"} else {"backend": None, "problem": "-"}
+    print(f"[gpu_check] rendering: {render.get('line') or 'no backend: ' + render['problem']}"
+          + (f"; compile caches in {cache['cache_dir']} ({cache['cache_files_before']} files)" if cache else ""),
+          flush=True)
     rows: List[Row] = []
 
-    def add(section: str, case: str, limit_key: str, fn: Callable[[float], Dict[str, object]]) -> None:
-        limit = SMOKE_ROW_LIMIT_S if args.smoke else budget.limit(ROW_LIMIT_S[limit_key])
-        if limit < 5:
-            rows.append(row(section, case, status=f"skipped: the {args.budget_s:.0f} s budget is spent"))
+    def add(section: str, case: str, limit_key: str, fn: Callable[[float], Dict[str, object]],
+            renders: bool = False) -> None:
+        limit = SMOKE_ROW_LIMIT_S if args.smoke else budget.limit(limits[limit_key])
+        if renders and render["backend"] is None:
+            rows.append(row(section, case, status=f"skipped: no rendering backend works here ({render['problem']})"))
+        elif limit < MIN_ROW_S:
+            left = max(0.0, budget.limit(float("inf")))
+            rows.append(row(section, case, status=f"skipped: {left:.0f} s left of the --budget-s {args.budget_s:.0f} "
+                                                  f"budget (a row needs {MIN_ROW_S} s)"))
         else:
             rows.append(guarded(section, case, lambda: fn(limit)))
             rows[-1]["limit_s"] = round(limit)
@@ -542,16 +666,25 @@ def main(argv=None) -> int:
             kwargs = dict(preset=preset, batch=B, length=T, precision=precision, compile_=compile_,
                           reps=5 if compile_ else reps, warmup=2 if compile_ else warm, device_name=device,
                           tf32=(bool(tf32) if precision == "fp32" and device == "cuda" else None),
-                          acting=[1, 5] if compile_ else [])
-            add("update", name, "update_compile" if compile_ else "update",
-                lambda limit, kw=kwargs: in_child("update", limit, **kw))
+                          acting=acting if compile_ else [])
+
+            def run_update(limit, kw=kwargs, compile_=compile_):
+                out = in_child("update", limit, **kw)
+                if compile_ and cache:
+                    out["cache"] = (f"warm ({cache['cache_files_before']} files)" if cache["cache_files_before"]
+                                    else "cold (empty cache dir)")
+                return out
+            add("update", name, "update_compile" if compile_ else "update", run_update)
 
     if "collect" in sections:
         for w in ([1, 2] if args.smoke else [1, 4, 8]):
             add("collect", f"VectorEnv {w} worker{'s' if w > 1 else ''}", "collect",
                 lambda limit, w=w: in_child("collect", limit, workers=w, steps=5 if args.smoke else 100,
-                                            episode_frames=40 if args.smoke else 1000))
+                                            episode_frames=40 if args.smoke else 1000), renders=True)
 
+    from dreamer_peac.precision import resolve_precision
+
+    slice_precision = resolve_precision("auto", torch.device(device))
     if "slice" in sections:
         if args.smoke:
             words = ["preset=small", "train.batch_size=4", "train.batch_length=8", "train.train_every=40",
@@ -559,30 +692,45 @@ def main(argv=None) -> int:
             frames, seed_frames, log_every = 160, 80, 40
         else:
             words = ["preset=paper", "env.parallel=true", "train.device=cuda"]
-            frames, seed_frames, log_every = 6_000, 1_000, 1_000
-        add("slice", f"pretrain peac_lbs {'small (smoke)' if args.smoke else 'paper'} {frames} frames", "slice",
-            lambda limit: in_child("slice", limit, words=words, frames=frames, seed_frames=seed_frames,
-                                   log_every=log_every))
+            frames, seed_frames, log_every = 4_000, 1_000, 1_000
+        add("slice", f"pretrain peac_lbs {'small (smoke)' if args.smoke else 'paper'} {frames} frames "
+                     f"({slice_precision})", "slice",
+            lambda limit: in_child("slice", limit, words=words + [f"train.precision={slice_precision}"],
+                                   frames=frames, seed_frames=seed_frames, log_every=log_every), renders=True)
 
     if "paths" in sections:
         precision = "fp32" if device == "cpu" else "fp16"
         with tempfile.TemporaryDirectory() as tmp:
             fp16_run = str(Path(tmp) / "fp16")
             add("paths", f"{precision} training loop: GradScaler checkpoint + resume, restore_rng", "paths_fp16_resume",
-                lambda limit: in_child("paths_fp16_resume", limit, run_dir=fp16_run, device=device, precision=precision))
+                lambda limit: in_child("paths_fp16_resume", limit, run_dir=fp16_run, device=device, precision=precision),
+                renders=True)
             add("paths", f"fine-tuning step + evaluate() on {device}", "paths_finetune",
                 lambda limit: in_child("paths_finetune", limit, run_dir=str(Path(tmp) / "ft"), snapshot_run=fp16_run,
-                                       device=device, precision=precision))
+                                       device=device, precision=precision), renders=True)
             add("paths", f"asynchronous collector beside a {device} learner", "paths_async",
                 lambda limit: in_child("paths_async", limit, run_dir=str(Path(tmp) / "async"), device=device,
-                                       precision="bf16" if device == "cuda" else "fp32"))
+                                       precision="bf16" if device == "cuda" else "fp32"), renders=True)
+
+    if not args.smoke or "slice" in sections:
+        proj = projection(rows, slice_precision)
+        if args.smoke and proj.get("status") == "ok":
+            proj["status"] = "ok (smoke: small preset, not a projection of the paper run)"
+        rows.append(proj)
+        print(f"[gpu_check] {proj}", flush=True)
 
     name = torch.cuda.get_device_name(0) if device == "cuda" else "CPU (smoke: not a speed measurement)"
-    header = (f"gpu_check on {name}; torch {torch.__version__}; MUJOCO_GL={os.environ.get('MUJOCO_GL')}; "
-              f"total {time.time() - t_start:.0f} s" + ("" if args.smoke else f" (budget {args.budget_s:.0f} s)"))
+    header = (f"gpu_check on {name}; torch {torch.__version__}; MUJOCO_GL={os.environ.get('MUJOCO_GL')}"
+              + (f"; compile caches {cache['cache_dir']} ({cache['cache_files_before']} files before)" if cache else "")
+              + f"; total {time.time() - t_start:.0f} s" + ("" if args.smoke else f" (budget {args.budget_s:.0f} s)"))
     print_table(rows, header)
+    proj = next((r for r in rows if r["section"] == "projection"), None)
+    if proj is not None and proj.get("status", "").startswith("ok"):
+        print(f"projected {PROJECT_FRAMES / 1e6:g}M-frame pre-training: eager {proj['eager_h']} h, "
+              f"compiled {proj.get('compiled_h')}{' h' if isinstance(proj.get('compiled_h'), float) else ''}")
     if args.out:
-        args.out.write_text(json.dumps(dict(device=name, torch=torch.__version__, rows=rows), indent=1))
+        args.out.write_text(json.dumps(dict(device=name, torch=torch.__version__, mujoco_gl=os.environ.get("MUJOCO_GL"),
+                                            rendering=render, caches=cache, rows=rows), indent=1))
     bad = [r for r in rows if str(r.get("status", "")).startswith(("error", "FAILED"))]
     return 1 if bad else 0
 

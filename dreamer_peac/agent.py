@@ -5,10 +5,10 @@ finiteness check happens before any optimiser step):
     1. world-model loss (+ the method's world-model losses, e.g. PEAC's discriminator CE)
     2. the method's own losses on detached features (e.g. LBS's KL regressor)
     3. imagination from every posterior state (detached) and the behaviour losses (actor, critic)
-    4. if any loss is non-finite: raise NonFiniteLossError (nothing has been stepped)
-    5. each loss is back-propagated into its own parameter group only (`backward(inputs=...)`), so the
-       actor's dynamics-backprop gradient never reaches the world model; clip at 100; decoupled weight
-       decay p <- (1 - wd) p (official); Adam steps
+    4. each loss is back-propagated into its own parameter group only (`backward(inputs=...)`), so the
+       actor's dynamics-backprop gradient never reaches the world model
+    5. if any loss is non-finite: raise NonFiniteLossError (nothing has been stepped); else clip at 100,
+       decoupled weight decay p <- (1 - wd) p (official), Adam steps (fused on CUDA), gradients dropped
     6. running normalisers commit, the update counter advances, slow targets follow.
 Metrics stay tensors; nothing here calls .item() or .cpu().
 """
@@ -25,7 +25,8 @@ from .backbones import NonFiniteLossError, copy_modules, load_optimisers  # NonF
 from .behavior import ActorCritic
 from .methods import make_method
 from .nets import StreamNorm
-from .precision import autocast, make_scaler, resolve_precision, use_channels_last, use_channels_last_batches
+from .precision import (adam_options, autocast, make_scaler, resolve_precision, use_channels_last,
+                        use_channels_last_batches)
 from .world_model import WorldModel, compiler_problem
 
 Tensor = torch.Tensor
@@ -87,9 +88,10 @@ class Agent:
     def _adam(self, params, lr) -> torch.optim.Optimizer:
         m = self.cfg.model
         # no Adam L2 term: weight decay is decoupled and applied in `_step` (model.weight_decay)
-        # foreach, not fused: an interleaved A/B of the full paper-size update on this CPU (16x50, fp32)
-        # gave foreach 5.8 / 9.5 / 11.8 s against fused 12.0 / 10.2 / 14.4 s (a machine under load)
-        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, foreach=True)
+        # CPU: foreach, not fused: an interleaved A/B of the full paper-size update on this CPU (16x50, fp32)
+        # gave foreach 5.8 / 9.5 / 11.8 s against fused 12.0 / 10.2 / 14.4 s (a machine under load).
+        # CUDA: fused (precision.adam_options: one kernel per group, step counts on the device)
+        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, **adam_options(self.device))
 
     @property
     def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:
@@ -147,13 +149,7 @@ class Agent:
         self.method.prepare_update(batch, self)
         losses, metrics = self._losses(batch)
         finite = torch.stack([l.detach().float() for l in losses.values()]).isfinite().all()
-        if not bool(finite):                                  # the one host sync of an update
-            for mod in self.nets.modules():
-                if isinstance(mod, StreamNorm):
-                    mod.discard()
-            bad = [k for k, l in losses.items() if not torch.isfinite(l).all()]
-            raise NonFiniteLossError(f"non-finite loss in {bad} at update {self.updates}")
-        metrics.update(self._step(losses))
+        metrics.update(self._step(losses, finite))
         for mod in self.nets.modules():
             if isinstance(mod, StreamNorm):
                 mod.commit()
@@ -179,12 +175,26 @@ class Agent:
             raise KeyError(f"losses {sorted(missing)} have no parameter group ({sorted(self.optims)})")
         return losses, {**metrics, **m_metrics, **aux_metrics, **beh_metrics}
 
-    def _step(self, losses: Dict[str, Tensor]) -> Dict[str, Tensor]:
+    def _step(self, losses: Dict[str, Tensor], finite: Optional[Tensor] = None) -> Dict[str, Tensor]:
+        """Backward passes, then (if `finite`, a device bool, holds) clip, decay and Adam steps.
+
+        The finiteness check is the one host sync of an update. It comes after the backward passes are
+        queued, so that on a GPU they run while the host waits, and before any optimiser steps, so that a
+        non-finite loss leaves parameters and optimiser state untouched (NonFiniteLossError; the
+        gradients are dropped and the running normalisers discard their pending statistics)."""
         names = list(losses)
         for i, name in enumerate(names):
             params = self.groups[name][0]
             self.optims[name].zero_grad(set_to_none=True)
             self.scaler.scale(losses[name]).backward(inputs=params, retain_graph=i < len(names) - 1)
+        if finite is not None and not bool(finite):
+            for name in names:
+                self.optims[name].zero_grad(set_to_none=True)
+            for mod in self.nets.modules():
+                if isinstance(mod, StreamNorm):
+                    mod.discard()
+            bad = [k for k, l in losses.items() if not torch.isfinite(l).all()]
+            raise NonFiniteLossError(f"non-finite loss in {bad} at update {self.updates}")
         metrics = {}
         decay = self.cfg.model.weight_decay
         for name in names:
@@ -197,6 +207,10 @@ class Agent:
                     torch._foreach_mul_(params, self._decay_factor(opt, decay))
             self.scaler.step(opt)
         self.scaler.update()
+        for name in names:
+            # no .grad outlives the update: a compiled backward's gradients live in its CUDA-graph
+            # memory pool, which the next replay overwrites
+            self.optims[name].zero_grad(set_to_none=True)
         return metrics
 
     def _decay_factor(self, opt, decay: float):

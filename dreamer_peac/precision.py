@@ -65,6 +65,35 @@ def autocast(device: torch.device, precision: str):
     return torch.autocast(device_type=device.type, dtype=dtype)
 
 
+def set_tf32(on: bool) -> str:
+    """TF32 for fp32 matmuls (cuBLAS) and convolutions (cuDNN) on CUDA, on or off. -> the setting as the
+    getters report it.
+
+    Through the legacy flags (`torch.backends.cuda.matmul.allow_tf32`, `torch.backends.cudnn.allow_tf32`),
+    never the newer `fp32_precision` attributes: setting a legacy flag also sets the new attribute, so
+    both APIs read back consistently afterwards, while setting only the new attribute makes every later
+    read through a legacy getter (`allow_tf32`, `torch.get_float32_matmul_precision()`, which other
+    libraries and older torch code still call) raise "mix of legacy and new APIs" (torch 2.13). A legacy
+    set also clears such a mix left by earlier code. Works without CUDA (the flags are process state)."""
+    torch.backends.cuda.matmul.allow_tf32 = bool(on)
+    torch.backends.cudnn.allow_tf32 = bool(on)
+    return (f"matmul.allow_tf32={torch.backends.cuda.matmul.allow_tf32} "
+            f"cudnn.allow_tf32={torch.backends.cudnn.allow_tf32} "
+            f"float32_matmul_precision={torch.get_float32_matmul_precision()}")
+
+
+def adam_options(device: torch.device) -> dict:
+    """The implementation options of the agent's Adam optimisers on `device`.
+
+    CUDA: fused (one kernel per parameter group and step; its step counts stay on the device, so no
+    `aten::item` per step as in foreach Adam, and under the fp16 GradScaler it takes the inf check as a
+    device tensor instead of syncing the host). CPU: foreach, measured faster than fused on this project's
+    CPU (dreamer_peac/agent.py `_adam`). The update rule is the same; the numbers differ in the last bits."""
+    if torch.device(device).type == "cuda":
+        return {"fused": True}
+    return {"foreach": True}
+
+
 def make_scaler(device: torch.device, precision: str) -> torch.amp.GradScaler:
     """A GradScaler that is active only for fp16 (disabled otherwise, so its state_dict is trivial)."""
     return torch.amp.GradScaler(device.type, enabled=(precision == "fp16"))
