@@ -20,13 +20,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.timing import env_steps_per_s
 from envs import make_env  # noqa: E402
 from envs.rendering import ensure_backend  # noqa: E402
 
@@ -85,14 +84,9 @@ def bench_env(task: str, steps: int, size: int) -> float:
     env = make_env("a1_disabled", task, 0, seed=0, image_size=size)
     acts = np.random.default_rng(0).uniform(-1, 1, (steps, 12)).astype(np.float32)
     env.reset(seed=0)
-    t0 = time.perf_counter()
-    for a in acts:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-    dt = time.perf_counter() - t0
+    rate = env_steps_per_s(env, acts)
     env.close()
-    return steps / dt
+    return rate
 
 
 def main(argv=None) -> None:

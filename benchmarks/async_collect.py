@@ -28,9 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.timing import rounds
 
 
 def run_once(args, asynchronous: bool, root: Path, tag: str) -> dict:
@@ -93,8 +92,7 @@ def main(argv=None) -> int:
 
     results = {"sync": [], "async": []}
     with tempfile.TemporaryDirectory(prefix="async_collect_") as tmp:
-        for r in range(args.rounds):
-            order = ("sync", "async") if r % 2 == 0 else ("async", "sync")
+        for r, order in rounds(("sync", "async"), args.rounds):
             for side in order:
                 res = run_once(args, side == "async", Path(tmp), f"{side}-{r}")
                 results[side].append(res)

@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.scripts import run_script
+from harness.timing import env_steps_per_s
 from envs import get_suite, make_env  # noqa: E402
 from envs.rendering import ensure_backend  # noqa: E402
 
@@ -79,14 +79,9 @@ def bench_env(domain: str, steps: int, action_repeat: int = 2, size: int = 64,
     acts = np.random.default_rng(0).uniform(-1, 1, (steps,) + env.action_space.shape)
     acts = acts.astype(np.float32)
     env.reset(seed=0)
-    t0 = time.perf_counter()
-    for a in acts:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-    dt = time.perf_counter() - t0
+    rate = env_steps_per_s(env, acts)
     env.close()
-    return steps * action_repeat / dt
+    return rate * action_repeat
 
 
 def bench_vector(domain: str, steps: int, workers: int, action_repeat: int = 2,
@@ -148,12 +143,10 @@ def main(argv=None) -> dict:
     print(f"{'variant':<16}{'frames/s':>10}{'agent steps/s':>15}{'vs raw':>8}")
     for k, v in res.items():
         print(f"{k:<16}{v:>10.1f}{v / 2:>15.1f}{v / res['raw']:>8.3f}")
-    if args.robosuite:
-        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-        from robosuite_throughput import robosuite_section
-
-        tasks = ("door", "lift", "peg_in_hole") if args.robosuite == "all" else tuple(args.robosuite.split(","))
-        res["robosuite"] = robosuite_section(tasks=tasks, steps=args.robosuite_steps)
+    if args.robosuite:           # benchmarks/robosuite_throughput.py, in a child interpreter
+        rc, _ = run_script("robosuite_throughput.py", ["--task", args.robosuite, "--steps", str(args.robosuite_steps)])
+        if rc:
+            raise SystemExit(f"benchmarks/robosuite_throughput.py exited with status {rc}")
     print(f"env_vs_raw_camera={res['env'] / res['raw_camera']:.3f}")
     print(f"env_vs_raw={res['env'] / res['raw']:.3f}")
     return res

@@ -34,7 +34,6 @@ import argparse
 import csv
 import json
 import os
-import platform
 import shlex
 import sys
 import textwrap
@@ -42,8 +41,11 @@ import time
 from pathlib import Path
 from typing import Dict, List, Sequence
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.machine import git_commit, machine
+from harness.records import read_jsonl, train_run, write_csv
+
+ROOT = harness.REPO
 
 # Shared by every study: the CPU model size, one torch thread (see configs/preset/cpu.yaml), no
 # TensorBoard or progress bar (a log file is the output), no snapshots unless a study asks.
@@ -70,39 +72,6 @@ RANDOM_STAND = 135.0  # uniform random actions, 1000-frame episode of stand (iss
 # ----------------------------------------------------------------------------------------------
 # Helpers
 # ----------------------------------------------------------------------------------------------
-def read_jsonl(path: Path) -> List[dict]:
-    if not path.exists():
-        return []
-    return [json.loads(l) for l in path.read_text().splitlines() if l.strip()]
-
-
-def machine() -> str:
-    import torch
-
-    cpu = platform.processor() or "?"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    from dreamer_peac.precision import cpu_has_native_bf16
-
-    bf16 = "native bf16" if cpu_has_native_bf16() else "no native bf16"
-    return f"{os.cpu_count()} CPU cores, {cpu} ({bf16}), torch {torch.__version__}"
-
-
-def git_commit() -> str:
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-        return out.stdout.strip() or "(not a git checkout)"
-    except OSError:
-        return "(git not available)"
-
-
 def time_of(run: Path) -> float:
     """Training wall-clock of a run folder: the recorded sessions of a finished run, else (a run still in
     progress, analysed with --analyse) the time since its run.log began."""
@@ -118,37 +87,6 @@ def time_of(run: Path) -> float:
 
 def finished(run: Path) -> bool:
     return (run / "DONE").exists()
-
-
-def train_run(phase: str, words: Sequence[str], run_dir: Path) -> float:
-    """One run through the CLI (resumes when the folder holds a checkpoint); returns the total training
-    wall-clock of this run folder over all sessions (RUN/study_time.json)."""
-    from dreamer_peac.cli import main as cli_main
-
-    stamp = run_dir / "study_time.json"
-    done = (run_dir / "DONE").exists()
-    if not done:
-        t0 = time.time()
-        rc = cli_main([phase, *words, f"run_dir={run_dir}"])
-        if rc != 0:
-            raise SystemExit(f"{phase} run in {run_dir} failed with status {rc}")
-        sessions = json.loads(stamp.read_text()) if stamp.exists() else []
-        sessions.append(dict(start=time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)), seconds=time.time() - t0))
-        stamp.write_text(json.dumps(sessions, indent=1))
-        (run_dir / "DONE").write_text("")
-    sessions = json.loads(stamp.read_text()) if stamp.exists() else []
-    return float(sum(s["seconds"] for s in sessions))
-
-
-def write_csv(path: Path, rows: List[dict]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    keys: List[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
 
 
 LINE_STYLES = ["--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3))]

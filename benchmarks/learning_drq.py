@@ -22,31 +22,23 @@ PASS when the last snapshot's accuracy is at least 1.5 x chance (0.5).
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
-import time
 from pathlib import Path
 from typing import List
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.episodes import heldout_accuracy as heldout
+from harness.records import (eval_curve, plot_curves as plot, read_jsonl, report as print_report, run_study,
+                             train_run, write_csv)
 
-from learning import git_commit, machine, read_jsonl, train_run, write_csv  # noqa: E402
-from learning_state import eval_curve, plot  # noqa: E402
+ROOT = harness.REPO
+report = functools.partial(print_report, "learning_drq.py")     # report(name, verdict, argv, wall_s, table)
 
 COMMON = ["backbone=drq", "preset=cpu", "train.threads=1", "logger.progress=false", "logger.tensorboard=false",
           "env.suite=robosuite_lift", "train.log_every=2000"]
 PANDA = 0
-
-
-def report(name: str, verdict: str, argv, wall_s: float, table: str) -> None:
-    print(f"\n## {name}\n\n**{verdict}**\n")
-    print(f"- command: `python benchmarks/learning_drq.py {' '.join(argv)}` (commit {git_commit()})")
-    print(f"- training wall-clock: {wall_s / 60:.1f} min (sum over the runs)")
-    print(f"- machine: {machine()}")
-    print(f"- curve: docs/learning/{name}.csv, docs/learning/{name}.png\n")
-    print(table)
 
 
 def random_returns(episodes: int, seed: int) -> List[float]:
@@ -107,41 +99,15 @@ def drq_lift_panda(args, root: Path, docs: Path) -> None:
 
 
 def heldout_accuracy(snapshot: Path, episodes: int, seed: int, mode: str = "explore") -> dict:
-    """Accuracy and R_CE of the snapshot's q(e | h) on fresh episodes collected with the policy's `mode`."""
-    import numpy as np
+    """Accuracy and R_CE of the snapshot's q(e | h) on fresh episodes collected with the policy's `mode`; the
+    history holds the encoded 3-frame stacks (the encoder on un-augmented stacks, as in training)."""
     import torch
 
-    from dreamer_peac.analysis.snapshot_eval import load_agent
-    from dreamer_peac.driver import episode_seed, obs_to_torch
-    from dreamer_peac.methods.peac import r_ce
+    def encode(agent, stacks):
+        return torch.cat([agent.encoder(torch.stack(stacks[i:i + 100])) for i in range(0, len(stacks), 100)])
 
-    agent, cfg, suite, make_env, device, _ = load_agent(str(snapshot), device="cpu", precision="fp32")
-    H = cfg.ddpg.history
-    accs, rces = [], []
-    for eid in suite.train_ids:
-        env = make_env(eid)
-        for k in range(episodes):
-            obs, _ = env.reset(seed=episode_seed(seed + 20_000, eid, k))
-            stacks, actions, state, first, done = [], [], None, True, False
-            while not done:
-                batch = {kk: np.asarray(v)[None] for kk, v in obs.items()}
-                out, state = agent.policy(obs_to_torch(batch, np.array([first]), device), state, mode)
-                a = out["action"][0].numpy()
-                stacks.append(state["frames"][0].clone())
-                actions.append(torch.as_tensor(a.copy()))
-                obs, _, term, trunc, _ = env.step(a)
-                first, done = False, term or trunc
-            with torch.no_grad():
-                feats = torch.cat([agent.encoder(torch.stack(stacks[i:i + 100])) for i in range(0, len(stacks), 100)])
-                act = torch.stack(actions)
-                idx = torch.arange(H, len(feats))[:, None] + torch.arange(-H, 0)[None, :]   # (T-H, H)
-                logits = agent.method.context(feats[idx], act[idx])
-            labels = torch.full((len(idx),), eid)
-            accs.append((logits.argmax(-1) == labels).float().mean().item())
-            rces.append(r_ce(logits, labels).mean().item())
-        env.close()
-    return dict(acc=float(np.mean(accs)), r_ce=float(np.mean(rces)), chance=1 / suite.num_train,
-                log_n=float(np.log(suite.num_train)))
+    return heldout(snapshot, episodes, seed, keep=lambda obs, state: state["frames"][0].clone(), features=encode,
+                   mode=mode)
 
 
 def peac_disc_arms(args, root: Path, docs: Path) -> None:
@@ -188,11 +154,7 @@ def main(argv=None) -> None:
     COMMON.extend(args.set)
     if args.frames is None:
         args.frames = 16_000 if args.study == "drq_lift_panda" else 6000
-    root, docs = Path(args.root), Path(args.docs)
-    root.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    globals()[args.study](args, root, docs)
-    print(f"\n(study script wall-clock {(time.time() - t0) / 60:.1f} min)")
+    run_study(globals()[args.study], args, Path(args.root), Path(args.docs))
 
 
 if __name__ == "__main__":

@@ -17,65 +17,22 @@ step t >= H gives a history h_t = ((o_j, a_j), j = t-H .. t-1) and
 from __future__ import annotations
 
 import argparse
-import json
+import functools
 import sys
-import time
 from pathlib import Path
-from typing import List, Sequence
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.episodes import heldout_accuracy as heldout
+from harness.records import (eval_curve, plot_curves as plot, report as print_report, run_study, train_run,
+                             write_csv)
 
-from learning import git_commit, machine, read_jsonl, train_run, write_csv  # noqa: E402
+ROOT = harness.REPO
+report = functools.partial(print_report, "learning_state.py")     # report(name, verdict, argv, wall_s, table)
 
 COMMON = ["backbone=ddpg", "preset=cpu", "train.threads=1", "logger.progress=false", "logger.tensorboard=false",
           "suite=walker_mass", "train.log_every=5000"]
 STAND_ID = 2          # walker_mass "mass_1.0"
 STAND_GOAL = 800.0
-
-
-def eval_curve(run: Path, split: str = "train") -> List[tuple]:
-    """[(frame, mean return over the split's embodiments and episodes)] from eval.jsonl."""
-    by = {}
-    for r in read_jsonl(run / "eval.jsonl"):
-        if r["split"] == split:
-            by.setdefault(int(r["frame"]), []).append(r["return_mean"])
-    return [(f, sum(v) / len(v)) for f, v in sorted(by.items())]
-
-
-def plot(path: Path, series, ylabel: str, title: str, hline=None) -> None:
-    """series: [(label, xs, ys, style)] where style = dict(color=..., ls=..., lw=...)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for label, xs, ys, style in series:
-        ax.plot(xs, ys, marker="o", ms=3, label=label, **style)
-    if hline is not None:
-        ax.axhline(hline[0], ls="--", lw=1, color="grey")
-        ax.text(0.01, hline[0], f" {hline[1]}", va="bottom", fontsize=8, color="grey",
-                transform=ax.get_yaxis_transform())
-    ax.set_xlabel("env frames")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def report(name: str, verdict: str, argv: Sequence[str], wall_s: float, table: str) -> None:
-    print(f"\n## {name}\n\n**{verdict}**\n")
-    print(f"- command: `python benchmarks/learning_state.py {' '.join(argv)}` (commit {git_commit()})")
-    print(f"- training wall-clock: {wall_s / 60:.1f} min (sum over the runs)")
-    print(f"- machine: {machine()}")
-    print(f"- curve: docs/learning/{name}.csv, docs/learning/{name}.png\n")
-    print(table)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -109,41 +66,13 @@ def ddpg_walker_stand(args, root: Path, docs: Path) -> None:
 
 def heldout_accuracy(snapshot: Path, episodes: int, seed: int, mode: str = "explore") -> dict:
     """Accuracy and R_CE of the snapshot's q(e | h) on fresh episodes collected with the policy's `mode`
-    (explore: the pre-training data distribution; random: uniform actions, as in the seed frames)."""
+    (explore: the pre-training data distribution; random: uniform actions, as in the seed frames); the
+    history holds the states o_j (harness/episodes.py)."""
     import numpy as np
     import torch
 
-    from dreamer_peac.analysis.snapshot_eval import load_agent
-    from dreamer_peac.driver import episode_seed, obs_to_torch
-    from dreamer_peac.methods.peac import r_ce
-
-    agent, cfg, suite, make_env, device, _ = load_agent(str(snapshot), device="cpu", precision="fp32")
-    H = cfg.ddpg.history
-    accs, rces = [], []
-    for eid in suite.train_ids:
-        env = make_env(eid)
-        for k in range(episodes):
-            obs, _ = env.reset(seed=episode_seed(seed + 20_000, eid, k))
-            states, actions, state, first, done = [], [], None, True, False
-            while not done:
-                batch = {kk: np.asarray(v)[None] for kk, v in obs.items()}
-                out, state = agent.policy(obs_to_torch(batch, np.array([first]), device), state, mode)
-                a = out["action"][0].numpy()
-                states.append(obs["state"].copy())
-                actions.append(a.copy())
-                obs, _, term, trunc, _ = env.step(a)
-                first, done = False, term or trunc
-            o = torch.as_tensor(np.stack(states))                 # (T,D): o_j
-            act = torch.as_tensor(np.stack(actions))              # (T,A): a_j taken at o_j
-            idx = torch.arange(H, len(o))[:, None] + torch.arange(-H, 0)[None, :]   # (T-H, H)
-            with torch.no_grad():
-                logits = agent.method.context(o[idx], act[idx])
-            labels = torch.full((len(idx),), eid)
-            accs.append((logits.argmax(-1) == labels).float().mean().item())
-            rces.append(r_ce(logits, labels).mean().item())
-        env.close()
-    return dict(acc=float(np.mean(accs)), r_ce=float(np.mean(rces)), chance=1 / suite.num_train,
-                log_n=float(np.log(suite.num_train)))
+    return heldout(snapshot, episodes, seed, keep=lambda obs, state: obs["state"].copy(),
+                   features=lambda agent, states: torch.as_tensor(np.stack(states)), mode=mode)
 
 
 def peac_disc_states(args, root: Path, docs: Path) -> None:
@@ -219,11 +148,7 @@ def main(argv=None) -> None:
     p.add_argument("--pretrain-frames", type=int, default=100_000, help="peac_finetune_run pre-training frames")
     p.add_argument("--analyse", action="store_true", help="only analyse the run folders; never train")
     args = p.parse_args(argv)
-    root, docs = Path(args.root), Path(args.docs)
-    root.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    globals()[args.study](args, root, docs)
-    print(f"\n(study script wall-clock {(time.time() - t0) / 60:.1f} min)")
+    run_study(globals()[args.study], args, Path(args.root), Path(args.docs))
 
 
 if __name__ == "__main__":

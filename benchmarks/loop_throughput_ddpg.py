@@ -64,31 +64,19 @@ import types
 from pathlib import Path
 from typing import Dict, List, Optional
 
-REPO = Path(__file__).resolve().parent.parent
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.machine import cpu_name, load_average
+from harness.timing import rounds
+
+REPO = harness.REPO
 SEED_FRAMES = 4000
 SMOKE = dict(width=32, batch=32, frames=20, warm=4, seed_frames=4000)
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 # ---------------------------------------------------------------------------------------------------
-# Machine facts and process-tree CPU time
+# Process-tree CPU time
 # ---------------------------------------------------------------------------------------------------
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-        for line in out.splitlines():
-            if line.strip().startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    import platform
-    return platform.processor() or platform.machine()
-
-
-def load_average() -> str:
-    return " ".join(open("/proc/loadavg").read().split()[:3])
-
-
 def _children(pid: int) -> List[int]:
     out: List[int] = []
     try:
@@ -491,14 +479,13 @@ def main(argv=None) -> Dict[str, float]:
                              "the DMC_state/ folder of a CEURL checkout (git clone https://github.com/thu-ml/CEURL)")
         sides.append("official")
     import torch
-    print(f"cpu: {cpu_model()} ({os.cpu_count()} logical CPUs)  torch {torch.__version__}  fp32  one torch thread "
+    print(f"cpu: {cpu_name()} ({os.cpu_count()} logical CPUs)  torch {torch.__version__}  fp32  one torch thread "
           f"per side  walker_mass PEAC pre-training  width={args.width} batch={args.batch}  measured frames "
           f"{args.seed_frames + args.warm}..{args.seed_frames + args.warm + args.frames} "
           f"({args.frames // 2} updates)", flush=True)
     results: Dict[str, List[Dict]] = {s: [] for s in sides}
     loads = [load_average()]
-    for r in range(args.rounds):
-        order = sides[r % len(sides):] + sides[:r % len(sides)]
+    for r, order in rounds(sides, args.rounds):
         for s in order:
             out = run_child(s, args)
             out["load"] = load_average()

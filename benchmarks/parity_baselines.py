@@ -2,7 +2,7 @@
 
     python benchmarks/parity_baselines.py --official /path/to/CEURL/DMC_image
 
-The official code is imported from the given path (see benchmarks/parity_official.py `load_official`;
+The official code is imported from the given path (benchmarks/harness/ceurl_image.py `load_official`;
 nothing of it is copied here). Module by module, at small sizes, fp32 on CPU, with the official weights
 copied into ours, each quantity is compared as rel_err = max|ours - official| / max(max|official|, 1e-12):
 
@@ -36,26 +36,23 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import io
 import sys
 import types
 import warnings
-from pathlib import Path
 from typing import List, Tuple
 
 import torch
 import torch.nn.functional as F
 
-REPO = Path(__file__).resolve().parent.parent
-for p in (REPO, REPO / "benchmarks"):
-    if str(p) not in sys.path:
-        sys.path.insert(0, str(p))
-
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.ceurl_image import load_official
 from dreamer_peac.config import load_config  # noqa: E402
 from dreamer_peac.methods import aps, choreo, cic, icm, lsd, make_method, plan2explore, rnd, urlb  # noqa: E402
-from parity_official import load_official  # noqa: E402
 
+# the baselines' official modules, imported beside the agents load_official always imports
+BASELINE_MODULES = (("icm", "agent.icm"), ("plan2explore", "agent.plan2explore"), ("aps", "agent.aps"),
+                    ("cic", "agent.cic"), ("lsd", "agent.lsd"), ("choreo", "agent.choreo"), ("rnd", "agent.rnd"))
 TOL = 1e-4
 Row = Tuple[str, float, str]          # (quantity, rel_err, "" | "CORRECTED: why" | "DEVIATES: why")
 CORR = "CORRECTED: "
@@ -70,7 +67,7 @@ def our_method(name: str, feat_dim: int, units: int, *extra):
 
 def official_labels(skill: torch.Tensor) -> torch.Tensor:
     """Our replay skills (skill[t] active at obs t) in the official layout (the skill that led to obs t;
-    at t = 0, the one stored there): what parity_official.official_batch does."""
+    at t = 0, the one stored there): what harness.ceurl_image.official_batch does."""
     return torch.cat([skill[:, :1], skill[:, :-1]], 1)
 
 
@@ -359,10 +356,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--official", required=True, help="the DMC_image/ folder of a CEURL checkout")
     args = p.parse_args(argv)
-    off = load_official(args.official)
-    for short, mod in (("icm", "agent.icm"), ("plan2explore", "agent.plan2explore"), ("aps", "agent.aps"),
-                       ("cic", "agent.cic"), ("lsd", "agent.lsd"), ("choreo", "agent.choreo"), ("rnd", "agent.rnd")):
-        setattr(off, short, importlib.import_module(mod))
+    off = load_official(args.official, BASELINE_MODULES)
     rows = []
     for fn in (pbe_rows, rms_rows, icm_rows, rnd_rows, p2e_rows, aps_rows, cic_rows, lsd_rows, vq_rows):
         with torch.no_grad():

@@ -9,9 +9,9 @@ Methods: icm, rnd, disagreement, proto, lbs (from --official, thu-ml/CEURL HEAD)
 skipped without it), each in pre-training, and `<method>_finetune` (reward_free=false: the extrinsic
 reward, no module step; ProtoRL's target predictor still moves).
 
-The procedure is benchmarks/parity_ddpg.py's, whose helpers (sizes, the noise, the comparison, the table,
-the deterministic CPU block) are reused here; the official agents are imported and driven as
-benchmarks/official_state.py does (its loader, batch tuple and pinned noise):
+The procedure is benchmarks/parity_ddpg.py's, on the same helpers (benchmarks/harness/ddpg_parity.py: sizes,
+the noise, the comparison, the table; harness/compare.py: the deterministic CPU block); the official agents
+are imported and driven by benchmarks/harness/ceurl_state.py (its loader, batch tuple and pinned noise):
 1. the official agent is built from its own configs/agent/<name>.yaml (paper sizes: width 1024, batch 1024,
    walker 24-dim states, 6 actions, 5 embodiments, history 10 for lbs_context) and ours from
    dreamer_peac.config with the same sizes; every official parameter is copied into ours through
@@ -30,27 +30,19 @@ benchmarks/official_state.py does (its loader, batch tuple and pinned noise):
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import platform
-import sys
 import types
 from pathlib import Path
 from dataclasses import replace
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-for p in (str(REPO), str(REPO / "benchmarks")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
-
-import official_state as O  # noqa: E402
-import parity_ddpg as P  # noqa: E402
-from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.ddpg.agent import DDPGAgent  # noqa: E402
+import harness  # noqa: F401  (the repository on sys.path)
+from harness import ceurl_state as O
+from harness import ddpg_parity as P
+from harness.compare import GradRecorder
+from dreamer_peac.ddpg.agent import DDPGAgent
 
 Tensor = torch.Tensor
 Row = P.Row
@@ -84,10 +76,10 @@ def base_of(method: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------
-# Loading the official baseline modules beside official_state's utils / agent.ddpg
+# Loading the official baseline modules beside ceurl_state's utils / agent.ddpg
 # ---------------------------------------------------------------------------------------------------
 def load_agents(path: str, names: Sequence[str]) -> types.SimpleNamespace:
-    """official_state.load_official(path) (utils, agent.ddpg, agent.peac) plus agent/<name>.py for each name,
+    """ceurl_state.load_official(path) (utils, agent.ddpg, agent.peac) plus agent/<name>.py for each name,
     each under its name (off.icm, off.lbs_context, ...)."""
     return O.load_official(path, ["agent.ddpg", "agent.peac", *(f"agent.{n}" for n in names)])
 
@@ -95,40 +87,20 @@ def load_agents(path: str, names: Sequence[str]) -> types.SimpleNamespace:
 # ---------------------------------------------------------------------------------------------------
 # Both sides
 # ---------------------------------------------------------------------------------------------------
-def official_sizes(method: str, s: P.Sizes) -> Dict:
-    over = dict(hidden_dim=s.hidden, batch_size=s.batch)
-    if base_of(method) == "lbs_context":
-        over["his_o_a"] = s.history
-    return over
-
-
 def build_official(off, method: str, s: P.Sizes):
     mod_name, klass, *_ = OFFICIAL[base_of(method)]
-    kw = O.official_kwargs(off, mod_name, obs_dim=s.obs_dim, act_dim=s.act_dim, num_embodiments=s.num_embodiments,
-                           reward_free=not method.endswith("_finetune"), **official_sizes(method, s))
-    if base_of(method) == "lbs_context":
-        kw["reward_type"] = None     # a required argument its yaml lacks; only stored (lbs_context.py:102,108)
-    with contextlib.redirect_stdout(io.StringIO()):
-        return getattr(getattr(off, mod_name), klass)(**kw)
+    # lbs_context: reward_type is a required argument its yaml lacks; only stored (lbs_context.py:102,108)
+    after = {"reward_type": None} if base_of(method) == "lbs_context" else {}
+    return P.official_agent(off, getattr(getattr(off, mod_name), klass), mod_name, s, not method.endswith("_finetune"),
+                            history=base_of(method) == "lbs_context", **after)
 
 
 def build_ours(method: str, s: P.Sizes, extra: Sequence[str] = ()) -> DDPGAgent:
-    phase = "finetune" if method.endswith("_finetune") else "pretrain"
-    words = ["backbone=ddpg", f"method={base_of(method)}", "env.suite=walker_mass", f"phase={phase}",
-             f"ddpg.hidden={s.hidden}", f"train.batch_size={s.batch}", f"ddpg.history={s.history}",
-             "train.device=cpu"] + (["snapshot=none"] if phase == "finetune" else [])
-    cfg = load_config(words + list(extra))
-    return DDPGAgent(cfg, {"state": ((s.obs_dim,), np.float32)}, s.act_dim, s.num_embodiments, "cpu")
-
-
-def official_modules(agent, method: str) -> Dict[str, torch.nn.Module]:
-    out = {"actor": agent.actor, "critic": agent.critic, "critic_target": agent.critic_target}
-    out.update({n: getattr(agent, n) for n in OFFICIAL[base_of(method)][2]})
-    return out
+    return P.our_agent(base_of(method), "finetune" if method.endswith("_finetune") else "pretrain", s, extra)
 
 
 def official_params(agent, method: str) -> Dict[str, Tensor]:
-    return {f"{m}.{n}": p for m, mod in official_modules(agent, method).items() for n, p in mod.named_parameters()}
+    return O.named_parameters(agent, OFFICIAL[base_of(method)][2])
 
 
 def name_map(method: str) -> List[Tuple[str, str]]:
@@ -154,27 +126,11 @@ def name_map(method: str) -> List[Tuple[str, str]]:
 
 
 def official_name(ours: str, method: str) -> str:
-    for mine, theirs in name_map(method):
-        if ours.startswith(mine + "."):
-            return theirs + ours[len(mine):]
-    raise KeyError(f"{method}: our parameter {ours} has no entry in name_map")
+    return P.rename(ours, name_map(method), method)
 
 
 def copy_official_into_ours(off_agent, ours: DDPGAgent, method: str) -> None:
-    theirs = official_params(off_agent, method)
-    used = set()
-    with torch.no_grad():
-        for name, p in P.our_params(ours).items():
-            src = official_name(name, method)
-            if src not in theirs:
-                raise KeyError(f"{method}: {name} -> {src}, which the official agent does not have")
-            if tuple(p.shape) != tuple(theirs[src].shape):
-                raise RuntimeError(f"{method}: {name} {tuple(p.shape)} != official {src} {tuple(theirs[src].shape)}")
-            p.copy_(theirs[src])
-            used.add(src)
-    left = sorted(set(theirs) - used)
-    if left:
-        raise RuntimeError(f"{method}: official parameters with no counterpart in ours: {left}")
+    P.copy_params(official_params(off_agent, method), P.our_params(ours), lambda n: official_name(n, method), method)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -204,15 +160,9 @@ def run_official(off, agent, method: str, batch: Tuple[Tensor, ...], noises, upd
     absent), 'grads' (at each optimiser's step), 'params' (after it), 'draws' (ProtoRL's candidates)."""
     base = base_of(method)
     _, _, _, opt_names, reward_fn = OFFICIAL[base]
-    names = {id(p): n for n, p in official_params(agent, method).items()}
     outs: List[Dict] = []
-
-    def hook(optimizer, args, kwargs):
-        for group in optimizer.param_groups:
-            for p in group["params"]:
-                outs[-1]["grads"][names[id(p)]] = None if p.grad is None else p.grad.detach().clone()
     opts = [agent.actor_opt, agent.critic_opt] + [getattr(agent, n) for n in opt_names]
-    handles = [o.register_step_pre_hook(hook) for o in opts]
+    rec = GradRecorder(official_params(agent, method), opts)
     orig = getattr(agent, reward_fn)
 
     def reward(*a, **k):
@@ -227,6 +177,7 @@ def run_official(off, agent, method: str, batch: Tuple[Tensor, ...], noises, upd
     try:
         for u in range(updates):
             outs.append({"grads": {}})
+            rec.grads = outs[-1]["grads"]
             with O.pinned_noise(off, noises[u]) as q:
                 outs[-1]["metrics"] = agent.update(iter([batch]), 0)
             if q.used != len(q.draws):
@@ -236,8 +187,7 @@ def run_official(off, agent, method: str, batch: Tuple[Tensor, ...], noises, upd
             if recorder is not None:
                 recorder.draws.clear()
     finally:
-        for h in handles:
-            h.remove()
+        rec.close()
         delattr(agent, reward_fn)
         if recorder is not None:
             mod.pyd = recorder.real
@@ -245,7 +195,7 @@ def run_official(off, agent, method: str, batch: Tuple[Tensor, ...], noises, upd
 
 
 def run_ours(agent: DDPGAgent, batch: Dict[str, Tensor], noises, draws: Sequence[Sequence[Tensor]]) -> List[Dict]:
-    """One of our updates per entry of `noises` (parity_ddpg.run_ours each: metrics, grads at each step,
+    """One of our updates per entry of `noises` (harness.ddpg_parity.run_ours each: metrics, grads at each step,
     params after), recording the intrinsic reward and handing ProtoRL the official candidate draws."""
     m = agent.method
     outs: List[Dict] = []
@@ -359,16 +309,7 @@ def compare_method(off, method: str, s: P.Sizes = P.PAPER, seed: int = 0, update
 
 
 def _tensor_rows(method, kind, ours, theirs, names, per_tensor) -> List[Row]:
-    errs: Dict[str, Tuple[float, str]] = {}
-    for n in names:
-        a, b = ours.get(n), theirs.get(official_name(n, method))
-        if a is None and b is None:
-            continue
-        e = float("inf") if (a is None or b is None) else P.rel_err(a, b)
-        key = n if per_tensor else P._group(n)
-        if key not in errs or e > errs[key][0]:
-            errs[key] = (e, "" if per_tensor else n.split(".")[-1])
-    return [Row(method, f"{kind}/{k}", e, w) for k, (e, w) in errs.items()]
+    return P.tensor_rows(method, kind, ours, theirs, names, per_tensor, name_of=official_name)
 
 
 def run(official: str, methods: Sequence[str], ablations: Optional[str] = None, s: P.Sizes = P.PAPER,

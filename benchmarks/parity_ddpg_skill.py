@@ -3,16 +3,17 @@
     python benchmarks/parity_ddpg_skill.py --official /path/to/CEURL/DMC_state
         [--official-73a970f /path/to/CEURL@73a970f/DMC_state] [--method NAME|all] [--sizes paper|small]
 
-The harness of benchmarks/parity_ddpg.py (rows, comparison, one thread, deterministic fp32 CPU) extended to
-the skill agents, with the loading and batch layout of benchmarks/official_state.py:
+The harness of benchmarks/parity_ddpg.py (rows, comparison, one thread, deterministic fp32 CPU:
+benchmarks/harness/ddpg_parity.py) extended to the skill agents, with the loading and batch layout of
+benchmarks/harness/ceurl_state.py:
 1. the official agent (its `agent/<name>.py` from the given DMC_state/ folder, its configs/agent/<name>.yaml
-   through `official_state.official_kwargs`, paper sizes by default) and ours (DDPGAgent from
+   through `ceurl_state.official_kwargs`, paper sizes by default) and ours (DDPGAgent from
    dreamer_peac.config, `backbone=ddpg method=<name>`) are built; every official weight is copied into ours
    through the method's name map (a parameter left without a counterpart on either side fails, except the
    official CIC's `next_state_net`, which its code never calls);
 2. one batch (BeCL pre-training: its three, the official drawing them in turn from the replay iterator,
    ours taking the first two as `before/` extras) with the meta in the official replay's last position,
-   the TruncatedNormal noise pinned (`official_state.pinned_noise`), and torch's RNG seeded alike before
+   the TruncatedNormal noise pinned (`ceurl_state.pinned_noise`), and torch's RNG seeded alike before
    both updates (SMM's VAE draws its code noise from it);
 3. one full update on each side; a step pre-hook on every optimiser records each parameter's gradient at
    each of its steps (BeCL's contrastive optimiser steps three times), the critic's reward is taken per
@@ -33,27 +34,19 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import io
 import math
 import platform
-import sys
 import types
-from dataclasses import replace
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-for p in (str(REPO), str(REPO / "benchmarks")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
-
-import official_state as O  # noqa: E402
-import parity_ddpg as P  # noqa: E402
-from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.ddpg.agent import DDPGAgent  # noqa: E402
+import harness  # noqa: F401  (the repository on sys.path)
+from harness import ceurl_state as O
+from harness import ddpg_parity as P
+from harness.compare import GradRecorder
+from dreamer_peac.ddpg.agent import DDPGAgent
 
 Tensor = torch.Tensor
 Row = P.Row
@@ -98,33 +91,21 @@ def split(case: str) -> Tuple[str, bool]:
 # ---------------------------------------------------------------------------------------------------
 def load_official(path: str, modules: Sequence[str]) -> types.SimpleNamespace:
     """`utils`, `agent.ddpg` and `modules` (e.g. agent.diayn) from a CEURL DMC_state/ folder
-    (official_state.load_official)."""
+    (ceurl_state.load_official)."""
     return O.load_official(path, ["agent.ddpg", *modules])
 
 
 def build_official(off, method: str, finetune: bool, s: P.Sizes):
     modname, klass, _, _ = OFFICIAL[method]
-    over = dict(hidden_dim=s.hidden, batch_size=s.batch)
-    if method == "diayn_context":
-        over["his_o_a"] = s.history
-    kw = O.official_kwargs(off, method, obs_dim=s.obs_dim, act_dim=s.act_dim, num_embodiments=s.num_embodiments,
-                           reward_free=not finetune, **over)
-    if method == "diayn_context":
-        kw["context_dim"] = s.num_embodiments     # pretrain.py:79-80 (the name holds "context")
-        kw["reward_type"] = None                   # a constructor argument its yaml lacks; never read
-    with contextlib.redirect_stdout(io.StringIO()):
-        return getattr(off.mods[modname], klass)(**kw)
-
-
-def official_modules(agent, method: str) -> Dict[str, torch.nn.Module]:
-    out = {"actor": agent.actor, "critic": agent.critic, "critic_target": agent.critic_target}
-    for attr in OFFICIAL[method][2]:
-        out[attr] = getattr(agent, attr)
-    return out
+    # diayn_context: context_dim as pretrain.py:79-80 sets it (the name holds "context"); reward_type, a
+    # constructor argument its yaml lacks, is never read
+    after = dict(context_dim=s.num_embodiments, reward_type=None) if method == "diayn_context" else {}
+    return P.official_agent(off, getattr(off.mods[modname], klass), method, s, not finetune,
+                            history=method == "diayn_context", **after)
 
 
 def official_params(agent, method: str) -> Dict[str, Tensor]:
-    return {f"{m}.{n}": p for m, mod in official_modules(agent, method).items() for n, p in mod.named_parameters()}
+    return O.named_parameters(agent, OFFICIAL[method][2])
 
 
 def official_optims(agent, method: str) -> List[torch.optim.Optimizer]:
@@ -134,19 +115,8 @@ def official_optims(agent, method: str) -> List[torch.optim.Optimizer]:
 # ---------------------------------------------------------------------------------------------------
 # Ours
 # ---------------------------------------------------------------------------------------------------
-def our_cfg(method: str, finetune: bool, s: P.Sizes, extra: Sequence[str] = ()):
-    over = ["backbone=ddpg", f"method={method}", "env.suite=walker_mass", f"phase={'finetune' if finetune else 'pretrain'}",
-            f"ddpg.hidden={s.hidden}", f"train.batch_size={s.batch}", "train.device=cpu"]
-    if method == "diayn_context":
-        over.append(f"ddpg.history={s.history}")
-    if finetune:
-        over.append("snapshot=none")
-    return load_config(over + list(extra))
-
-
 def build_ours(method: str, finetune: bool, s: P.Sizes, extra: Sequence[str] = ()) -> DDPGAgent:
-    return DDPGAgent(our_cfg(method, finetune, s, extra), {"state": ((s.obs_dim,), np.float32)}, s.act_dim,
-                     s.num_embodiments, "cpu")
+    return P.our_agent(method, "finetune" if finetune else "pretrain", s, extra, history=method == "diayn_context")
 
 
 def name_map(method: str) -> List[Tuple[str, str]]:
@@ -154,27 +124,12 @@ def name_map(method: str) -> List[Tuple[str, str]]:
 
 
 def official_name(ours: str, method: str) -> str:
-    for mine, theirs in name_map(method):
-        if ours.startswith(mine + "."):
-            return theirs + ours[len(mine):]
-    raise KeyError(f"{method}: our parameter {ours} has no entry in the name map")
+    return P.rename(ours, name_map(method), method)
 
 
 def copy_official_into_ours(off_agent, ours: DDPGAgent, method: str) -> None:
-    src = official_params(off_agent, method)
-    used = set()
-    with torch.no_grad():
-        for name, p in ours.nets.named_parameters():
-            theirs = official_name(name, method)
-            if theirs not in src:
-                raise KeyError(f"{method}: {name} -> {theirs}, which the official agent does not have")
-            if tuple(p.shape) != tuple(src[theirs].shape):
-                raise RuntimeError(f"{method}: {name} {tuple(p.shape)} != official {theirs} {tuple(src[theirs].shape)}")
-            p.copy_(src[theirs])
-            used.add(theirs)
-    left = sorted(n for n in set(src) - used if not n.startswith(UNUSED_OFFICIAL.get(method, ("\0",))))
-    if left:
-        raise RuntimeError(f"{method}: official parameters with no counterpart in ours: {left}")
+    P.copy_params(official_params(off_agent, method), dict(ours.nets.named_parameters()),
+                  lambda n: official_name(n, method), method, UNUSED_OFFICIAL.get(method, ()))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -211,24 +166,6 @@ def stack(parts: Sequence[Dict[str, Tensor]], tag: str) -> Dict[str, Tensor]:
     return {f"{tag}/{k}": torch.stack([b[k] for b in parts]) for k in parts[0]}
 
 
-class Recorder:
-    """Step pre-hooks on optimisers: {param name: [grad at its 1st step, 2nd step, ...]}."""
-
-    def __init__(self, named: Dict[str, Tensor], optims: Sequence[torch.optim.Optimizer]):
-        self.grads: Dict[str, List[Optional[Tensor]]] = {}
-        names = {id(p): n for n, p in named.items()}
-
-        def hook(optimizer, args, kwargs):
-            for group in optimizer.param_groups:
-                for p in group["params"]:
-                    self.grads.setdefault(names[id(p)], []).append(None if p.grad is None else p.grad.detach().clone())
-        self.handles = [o.register_step_pre_hook(hook) for o in optims]
-
-    def close(self):
-        for h in self.handles:
-            h.remove()
-
-
 @contextlib.contextmanager
 def torch_lstsq():
     """torch.lstsq(B, A) of torch 1.8 (the solution of A X = B in the first rows) for the official
@@ -248,7 +185,7 @@ def torch_lstsq():
 def run_official(off, agent, method: str, batches: Sequence[Tuple[Tensor, ...]], noise, seed: int,
                  regress: Sequence[Tuple[Tensor, ...]] = ()) -> Dict:
     out: Dict = {"rewards": []}
-    rec = Recorder(official_params(agent, method), official_optims(agent, method))
+    rec = GradRecorder(official_params(agent, method), official_optims(agent, method), every_step=True)
     orig_critic, orig_actor = agent.update_critic, agent.update_actor
     # SMM's fine-tuning update reads metrics it only makes when pre-training if use_tb is on (smm.py:272-277):
     # there the flag is on only inside the critic and actor updates, whose losses the rows compare
@@ -294,7 +231,7 @@ def run_official(off, agent, method: str, batches: Sequence[Tuple[Tensor, ...]],
 
 def run_ours(agent: DDPGAgent, batch: Dict[str, Tensor], noise, seed: int) -> Dict:
     out: Dict = {"rewards": []}
-    rec = Recorder(dict(agent.nets.named_parameters()), list(agent.optims.values()))
+    rec = GradRecorder(dict(agent.nets.named_parameters()), list(agent.optims.values()), every_step=True)
     m = agent.method
     losses, intr = m.losses, m.intrinsic_reward
 

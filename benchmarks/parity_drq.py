@@ -5,10 +5,11 @@
 
 DIR is an RL-ViGen checkout, or an export of the two files the harness reads:
     git clone https://github.com/gemcollector/RL-ViGen && git -C RL-ViGen archive HEAD algos utils.py | tar -x -C DIR
-Nothing of RL-ViGen is copied here and none of its files is edited: `load_rlvigen` imports `DIR/utils.py` (as the
-top-level name `utils`, which algos/drq.py imports) and `DIR/algos/drq.py` (by file, so algos/__init__.py and its
-torchvision models are not imported). Modules they import but this check never calls stand in as placeholders
-when they are not installed: `hydra` (drq.py:5, unused there; train.py builds the agent with
+Nothing of RL-ViGen is copied here and none of its files is edited: `load_rlvigen` (benchmarks/harness/rlvigen.py,
+beside the sizes, both agents' constructors and the batch, which update_throughput_drq.py shares too) imports
+`DIR/utils.py` (as the top-level name `utils`, which algos/drq.py imports) and `DIR/algos/drq.py` (by file, so
+algos/__init__.py and its torchvision models are not imported). Modules they import but this check never calls stand
+in as placeholders when they are not installed: `hydra` (drq.py:5, unused there; train.py builds the agent with
 hydra.utils.instantiate, done here by hand), `torchvision` / `torchvision.transforms` / `torchvision.datasets`
 (utils.py:159-160, the Places365 overlay of other algorithms) and `omegaconf` (utils.py:13, unused by drq.py).
 The names are in sys.modules only while the files import; earlier entries are restored.
@@ -72,45 +73,22 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import hashlib
-import importlib
-import importlib.util
-import platform
-import subprocess
 import sys
 import types
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from dreamer_peac.backbones import make_agent  # noqa: E402
-from dreamer_peac.config import load_config  # noqa: E402
-from dreamer_peac.drq.nets import random_shift  # noqa: E402
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.compare import DrawQueue, GradRecorder, copy_params, deterministic_cpu
+from harness.machine import cpu_name, our_commit
+from harness.rlvigen import (ACT, PAD, PLACEHOLDERS, SIZE, SIZES, STACK, Sizes, build_official,  # noqa: F401
+                             build_ours, load_rlvigen, make_batch, official_batch)
+from dreamer_peac.drq.nets import random_shift
 
 Tensor = torch.Tensor
 TOL = 1e-5
-FRAMES, STACK, SIZE, ACT, EMBODIMENTS = 3, 3, 84, 7, 3
-PAD = 4                                  # RandomShiftsAug(pad=4), drq.py:224
-DISCOUNT = 0.99                          # n-step 1: the replay's discount is gamma (drq_config.yaml:10, :21)
-OFFICIAL_KW = dict(lr=1e-4, feature_dim=50, critic_target_tau=0.01, num_expl_steps=2000, update_every_steps=2,
-                   stddev_schedule="linear(1.0,0.1,100000)", stddev_clip=0.3, init_temperature=0.1,
-                   log_std_bounds=[-10, 2], hidden_depth=2)     # cfgs/drq_config.yaml:39-55, cfgs/task/easy.yaml:2
-
-
-@dataclass(frozen=True)
-class Sizes:
-    hidden: int
-    batch: int
-
-
-SIZES = {"paper": Sizes(1024, 256), "small": Sizes(64, 16), "smoke": Sizes(32, 4)}
 
 
 @dataclass
@@ -133,76 +111,8 @@ class Row:
 
 
 # ---------------------------------------------------------------------------------------------------
-# Importing RL-ViGen
-# ---------------------------------------------------------------------------------------------------
-PLACEHOLDERS = ("hydra", "hydra.utils", "omegaconf", "torchvision", "torchvision.transforms",
-                "torchvision.datasets")
-
-
-def _placeholder(name: str) -> types.ModuleType:
-    mod = types.ModuleType(name)
-    mod.__doc__ = "placeholder of benchmarks/parity_drq.py: imported by RL-ViGen, not used by algos/drq.py"
-    if name == "hydra.utils":
-        def instantiate(*a, **k):
-            raise RuntimeError("hydra placeholder: build the agent by hand (parity_drq.build_official)")
-        mod.instantiate = instantiate
-    if name == "omegaconf":
-        mod.OmegaConf = types.SimpleNamespace()
-    return mod
-
-
-def git_blob(path: Path) -> str:
-    """The git blob id of a file (what `git ls-tree HEAD <path>` prints), to name the version read."""
-    data = path.read_bytes()
-    return hashlib.sha1(b"blob %d\0" % len(data) + data).hexdigest()
-
-
-def load_rlvigen(path: str) -> types.SimpleNamespace:
-    """Import RL-ViGen's utils.py and algos/drq.py from `path` -> namespace(root, utils, drq, blobs)."""
-    root = Path(path).expanduser().resolve()
-    files = {"utils": root / "utils.py", "drq": root / "algos" / "drq.py"}
-    missing = [str(f) for f in files.values() if not f.exists()]
-    if missing:
-        raise SystemExit(f"--official {path}: missing {missing}. Point it at an RL-ViGen checkout or an export: "
-                         "git clone https://github.com/gemcollector/RL-ViGen && "
-                         "git -C RL-ViGen archive HEAD algos utils.py | tar -x -C DIR")
-    saved = {n: sys.modules.pop(n) for n in ("utils",) if n in sys.modules}
-    added: List[str] = []
-    for name in PLACEHOLDERS:
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            sys.modules[name] = _placeholder(name)
-            added.append(name)
-            parent, _, leaf = name.rpartition(".")
-            if parent:
-                setattr(sys.modules[parent], leaf, sys.modules[name])
-    try:
-        ns = types.SimpleNamespace(root=root, placeholders=added,
-                                   blobs={k: git_blob(f) for k, f in files.items()})
-        for key, modname in (("utils", "utils"), ("drq", "rlvigen_drq")):
-            spec = importlib.util.spec_from_file_location(modname, files[key])
-            mod = importlib.util.module_from_spec(spec)
-            sys.modules[modname] = mod
-            spec.loader.exec_module(mod)
-            setattr(ns, key, mod)
-        if ns.drq.utils is not ns.utils:
-            raise RuntimeError(f"algos/drq.py imported utils from {ns.drq.utils.__file__}, not {files['utils']}")
-    finally:
-        for n in ("utils", "rlvigen_drq", *added):
-            sys.modules.pop(n, None)
-        sys.modules.update(saved)
-    return ns
-
-
-# ---------------------------------------------------------------------------------------------------
 # Building both sides
 # ---------------------------------------------------------------------------------------------------
-def build_official(ns, s: Sizes, use_tb: bool = True):
-    return ns.drq.DrQAgent(obs_shape=(3 * STACK, SIZE, SIZE), action_shape=(ACT,), device="cpu",
-                           hidden_dim=s.hidden, use_tb=use_tb, **OFFICIAL_KW)
-
-
 def float32_temperature(agent) -> None:
     """RL-ViGen's float64 log_alpha (drq.py:211) -> a float32 leaf of the same value, with a fresh Adam of the
     same lr (drq.py:221; called before any step, so no optimiser state is lost)."""
@@ -211,22 +121,6 @@ def float32_temperature(agent) -> None:
     lr = agent.log_alpha_optimizer.param_groups[0]["lr"]
     agent.log_alpha = agent.log_alpha.detach().float().requires_grad_(True)
     agent.log_alpha_optimizer = torch.optim.Adam([agent.log_alpha], lr=lr)
-
-
-def our_overrides(s: Sizes, method: str = "drq", phase: str = "train") -> List[str]:
-    return ["backbone=drq", "preset=paper", f"method={method}", f"phase={phase}", f"ddpg.hidden={s.hidden}",
-            f"train.batch_size={s.batch}", "train.device=cpu"]
-
-
-_CONFIGS: Dict[tuple, object] = {}
-
-
-def build_ours(s: Sizes, extra: Sequence[str] = (), method: str = "drq", phase: str = "train"):
-    key = tuple(our_overrides(s, method, phase) + list(extra))
-    if key not in _CONFIGS:                # read the config files once per process
-        _CONFIGS[key] = load_config(list(key))
-    cfg = copy.deepcopy(_CONFIGS[key])
-    return make_agent(cfg, {"image": ((FRAMES, SIZE, SIZE), np.uint8)}, ACT, EMBODIMENTS, "cpu")
 
 
 # NAME_MAP: our prefix -> RL-ViGen's (the rest of a parameter's name is the same on both sides)
@@ -263,41 +157,12 @@ def our_params(agent) -> Dict[str, Tensor]:
 
 
 def copy_official_into_ours(off_agent, ours) -> None:
-    theirs, mine, used = official_params(off_agent), our_params(ours), set()
-    with torch.no_grad():
-        for name, p in mine.items():
-            src = official_name(name)
-            if src not in theirs:
-                raise KeyError(f"{name} -> {src}, which RL-ViGen's agent does not have")
-            if tuple(p.shape) != tuple(theirs[src].shape):
-                raise RuntimeError(f"{name} {tuple(p.shape)} != RL-ViGen {src} {tuple(theirs[src].shape)}")
-            p.copy_(theirs[src])
-            used.add(src)
-    left = sorted(set(theirs) - used)
-    if left:
-        raise RuntimeError(f"RL-ViGen parameters with no counterpart in ours: {left}")
+    copy_params(official_params(off_agent), our_params(ours), official_name, "RL-ViGen")
 
 
 # ---------------------------------------------------------------------------------------------------
 # Batches and noise
 # ---------------------------------------------------------------------------------------------------
-def make_batch(s: Sizes, seed: int = 0) -> Dict[str, Tensor]:
-    """Our layout: obs / next_obs (B, 9, 84, 84) uint8, action (B,7) in [-1,1], reward, discount (gamma^1),
-    embodiment_id (B,)."""
-    g = torch.Generator().manual_seed(seed)
-    B, C = s.batch, 3 * STACK
-    return dict(obs=torch.randint(0, 256, (B, C, SIZE, SIZE), dtype=torch.uint8, generator=g),
-                next_obs=torch.randint(0, 256, (B, C, SIZE, SIZE), dtype=torch.uint8, generator=g),
-                action=torch.rand(B, ACT, generator=g) * 2 - 1, reward=torch.rand(B, generator=g) * 3,
-                discount=torch.full((B,), DISCOUNT), embodiment_id=torch.randint(0, EMBODIMENTS, (B,), generator=g))
-
-
-def official_batch(b: Dict[str, Tensor]) -> Tuple[Tensor, ...]:
-    """-> RL-ViGen's replay tuple (replay_buffer.py: obs, action, reward, discount, next_obs; (B,1) scalars)."""
-    B = b["obs"].shape[0]
-    return (b["obs"], b["action"], b["reward"].reshape(B, 1), b["discount"].reshape(B, 1), b["next_obs"])
-
-
 def make_noise(s: Sizes, seed: int = 1) -> Dict[str, Tensor]:
     """draw_noise's dict, from a seeded generator; the first four shifts of each view are the corners
     (0,0), (8,8), (0,8), (8,0) so the replicate padding on every side is exercised."""
@@ -313,32 +178,11 @@ def make_noise(s: Sizes, seed: int = 1) -> Dict[str, Tensor]:
                 eps_next_aug=torch.randn(B, ACT, generator=g), eps_actor=torch.randn(B, ACT, generator=g))
 
 
-class Queue:
-    """Hands out prepared tensors in order, checking each request's shape."""
-
-    def __init__(self, what: str, draws: Sequence[Tensor]):
-        self.what, self.draws, self.used = what, list(draws), 0
-
-    def next(self, shape) -> Tensor:
-        if self.used >= len(self.draws):
-            raise RuntimeError(f"RL-ViGen: {self.what} draw {self.used + 1} requested, {len(self.draws)} prepared")
-        x = self.draws[self.used]
-        if tuple(shape) != tuple(x.shape):
-            raise RuntimeError(f"RL-ViGen: {self.what} draw {self.used + 1} has shape {tuple(shape)}, "
-                               f"prepared {tuple(x.shape)}")
-        self.used += 1
-        return x
-
-    def check_done(self):
-        if self.used != len(self.draws):
-            raise RuntimeError(f"RL-ViGen: {self.used} {self.what} draws used, {len(self.draws)} prepared")
-
-
 class TorchWithShifts(types.ModuleType):
     """What drq.py sees as `torch` for one update: torch itself, except that `randint` (called only by
     RandomShiftsAug.forward, drq.py:34-38) returns the prepared shifts (B,2) = (dx, dy) as (B,1,1,2)."""
 
-    def __init__(self, queue: Queue):
+    def __init__(self, queue: DrawQueue):
         super().__init__("torch")
         self._queue = queue
 
@@ -370,8 +214,8 @@ def pinned(ns, noise: Optional[Dict[str, Tensor]]):
             if not had_entropy:
                 del ns.drq.SquashedNormal.entropy
         return
-    shifts = Queue("shift", [noise["shift_obs"], noise["shift_next"]])
-    eps = Queue("normal", [noise["eps_next"], noise["eps_next_aug"], noise["eps_actor"]])
+    shifts = DrawQueue("RL-ViGen", "shift", [noise["shift_obs"], noise["shift_next"]])
+    eps = DrawQueue("RL-ViGen", "normal", [noise["eps_next"], noise["eps_next_aug"], noise["eps_actor"]])
     saved_torch, saved_normal = ns.drq.torch, normal_mod._standard_normal
     ns.drq.torch = TorchWithShifts(shifts)
     normal_mod._standard_normal = lambda shape, dtype=None, device=None: \
@@ -389,45 +233,31 @@ def pinned(ns, noise: Optional[Dict[str, Tensor]]):
 # ---------------------------------------------------------------------------------------------------
 # Running both sides, recording gradients
 # ---------------------------------------------------------------------------------------------------
-def _grad_hooks(optimisers, names: Dict[int, str], into: Dict[str, Optional[Tensor]]):
-    def hook(optimizer, args, kwargs):
-        for group in optimizer.param_groups:
-            for p in group["params"]:
-                into[names[id(p)]] = None if p.grad is None else p.grad.detach().clone()
-    return [o.register_step_pre_hook(hook) for o in optimisers]
-
-
 def run_official(ns, agent, batch: Dict[str, Tensor], noise: Dict[str, Tensor], step: int,
                  rounded: bool = True) -> Dict:
     """One RL-ViGen update with the noise pinned. `rounded`: its augmented images are rounded to integers
     before its encoder reads them (the raw grid_sample output is recorded either way)."""
     out: Dict = {"grads": {}, "aug": []}
-    names = {id(p): n for n, p in official_params(agent).items()}
-    handles = _grad_hooks(official_optimisers(agent).values(), names, out["grads"])
+    rec = GradRecorder(official_params(agent), list(official_optimisers(agent).values()), grads=out["grads"])
 
     def aug_hook(module, inputs, output):
         out["aug"].append(output.detach().clone())
         return output.round() if rounded else output
-    handles.append(agent.aug.register_forward_hook(aug_hook))
+    handle = agent.aug.register_forward_hook(aug_hook)
     try:
         with pinned(ns, noise):
             out["metrics"] = agent.update(iter([official_batch(batch)]), step)
     finally:
-        for h in handles:
-            h.remove()
+        rec.close()
+        handle.remove()
     out["params"] = {n: p.detach().clone() for n, p in official_params(agent).items()}
     return out
 
 
 def run_ours(agent, batch: Dict[str, Tensor], noise: Dict[str, Tensor]) -> Dict:
     out: Dict = {"grads": {}}
-    names = {id(p): n for n, p in our_params(agent).items()}
-    handles = _grad_hooks(agent.optims.values(), names, out["grads"])
-    try:
+    with GradRecorder(our_params(agent), list(agent.optims.values()), grads=out["grads"]):
         out["metrics"] = {k: v.detach().clone() for k, v in agent.update(batch, noise=noise).items()}
-    finally:
-        for h in handles:
-            h.remove()
     out["params"] = {n: p.detach().clone() for n, p in our_params(agent).items()}
     out["aug"] = [random_shift(batch[k].float(), PAD, noise[n])
                   for k, n in (("obs", "shift_obs"), ("next_obs", "shift_next"))]
@@ -625,18 +455,6 @@ def _logprob_grad(ns, dtype) -> Tuple[float, float]:
     return errors(grads[1], grads[0])
 
 
-@contextlib.contextmanager
-def deterministic_cpu(threads: int = 1):
-    prev_threads, prev_det = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(threads)
-    torch.use_deterministic_algorithms(True)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(prev_threads)
-        torch.use_deterministic_algorithms(prev_det)
-
-
 # section -> (ours re-synced to RL-ViGen before each update, RL-ViGen's float64 log_alpha as shipped,
 #             its grid_sample output rounded, information only)
 SECTIONS = {"stepwise": (True, False, True, False),
@@ -721,27 +539,6 @@ def print_table(rows: List[Row], notes: bool = True) -> float:
     return max(counted, default=0.0)
 
 
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def our_commit() -> str:
-    try:
-        sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--", "dreamer_peac"],
-                               capture_output=True, text=True).stdout.strip()
-        return sha + (" (dreamer_peac/ modified)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv=None) -> float:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--official", required=True, help="an RL-ViGen checkout or export holding algos/drq.py, utils.py")
@@ -761,7 +558,7 @@ def main(argv=None) -> float:
         raise SystemExit(f"--sections: {bad or 'empty'}; choose among {','.join(SECTIONS)}")
     ns = load_rlvigen(args.official)
     print("command: python benchmarks/parity_drq.py " + " ".join(sys.argv[1:] if argv is None else argv))
-    print(f"ours: dreamer-peac {our_commit()}  torch {torch.__version__}  cpu: {cpu_model()}")
+    print(f"ours: dreamer-peac {our_commit()}  torch {torch.__version__}  cpu: {cpu_name()}")
     print(f"RL-ViGen: {ns.root}  algos/drq.py blob {ns.blobs['drq'][:10]}, utils.py blob {ns.blobs['utils'][:10]}"
           f"{'  placeholders: ' + ', '.join(ns.placeholders) if ns.placeholders else ''}")
     print(f"fp32 CPU, 1 thread, deterministic; width {s.hidden}, batch {s.batch}, obs ({3 * STACK},{SIZE},{SIZE}) "

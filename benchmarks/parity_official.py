@@ -3,8 +3,9 @@
     python benchmarks/parity_official.py --official /path/to/CEURL/DMC_image [--methods dreamer,lbs]
 
 The user fetches the official code (`git clone https://github.com/thu-ml/CEURL`); nothing of it is copied
-here. Its agent modules are imported from the given path (they need torch, numpy, omegaconf and dm_env,
-and import `hydra` without using it: `pip install -e '.[parity]'`, or a placeholder module is used).
+here. Its agent modules are imported from the given path by benchmarks/harness/ceurl_image.py (they need
+torch, numpy, omegaconf and dm_env, and import `hydra` without using it: `pip install -e '.[parity]'`, or a
+placeholder module is used).
 
 For each method (dreamer, lbs, peac_lbs, diayn, peac_diayn), at the `small` preset size, fp32 on CPU:
 1. both agents are built with the same sizes from each side's own defaults (the official ones from its
@@ -28,23 +29,19 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
-import math
 import os
 import sys
-import types
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
+import harness  # noqa: F401  (the repository on sys.path)
+from harness.ceurl_image import build_official, load_official, official_batch  # noqa: F401
+from harness.compare import DrawQueue
+from harness.scripts import run_script, take_option
 from dreamer_peac import behavior as our_behavior  # noqa: E402
 from dreamer_peac.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
@@ -57,41 +54,9 @@ METHODS = ("dreamer", "lbs", "peac_lbs", "diayn", "peac_diayn")
 TOL = 1e-4
 Tensor = torch.Tensor
 
-# the official agent YAML (configs/agent/<file>) of each of our methods, and the phase both run in
-OFFICIAL_AGENT = {"dreamer": "dreamer", "lbs": "lbs_dreamer", "peac_lbs": "peac_lbs",
-                  "diayn": "diayn_dreamer", "peac_diayn": "peac_diayn"}
+# the phase both run in (the official agent YAML of each method: harness.ceurl_image.OFFICIAL_AGENT)
 PHASE = {"dreamer": "train", "lbs": "pretrain", "peac_lbs": "pretrain", "diayn": "pretrain",
          "peac_diayn": "pretrain"}
-
-
-# ---------------------------------------------------------------------------------------------------
-# Importing the official code
-# ---------------------------------------------------------------------------------------------------
-def load_official(path: str) -> types.SimpleNamespace:
-    """Import the official agent modules from `path` (a CEURL DMC_image/ checkout)."""
-    root = Path(path).expanduser().resolve()
-    if not (root / "agent" / "dreamer_utils.py").exists():
-        raise SystemExit(f"--official {path}: no agent/dreamer_utils.py there. Point it at the DMC_image/ "
-                         "folder of a CEURL checkout (git clone https://github.com/thu-ml/CEURL).")
-    try:
-        import hydra  # noqa: F401
-    except ImportError:
-        # The official agent modules `import hydra` but never call it (no `hydra.` in agent/*.py).
-        sys.modules["hydra"] = types.ModuleType("hydra")
-    for name in ("utils", "agent"):
-        mod = sys.modules.get(name)
-        if mod is not None and not str(getattr(mod, "__file__", "") or "").startswith(str(root)):
-            raise SystemExit(f"a module named {name!r} is already imported from {mod.__file__}; run the "
-                             "harness in a fresh interpreter")
-    sys.path.insert(0, str(root))
-    ns = types.SimpleNamespace(root=root)
-    ns.utils = importlib.import_module("utils")
-    ns.common = importlib.import_module("agent.dreamer_utils")
-    for short, mod in (("dreamer", "agent.dreamer"), ("lbs", "agent.lbs"), ("peac", "agent.peac"),
-                       ("peac_lbs", "agent.peac_lbs"), ("diayn", "agent.diayn"),
-                       ("peac_diayn", "agent.peac_diayn"), ("skill_utils", "agent.skill_utils")):
-        setattr(ns, short, importlib.import_module(mod))
-    return ns
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -116,50 +81,6 @@ class Sizes:
     @property
     def feat(self) -> int:
         return self.stoch * self.classes + self.deter
-
-
-def official_config(off, method: str, s: Optional[Sizes], device: str = "cpu", precision: int = 32,
-                    num_embodiments: int = 3):
-    """The official global config (configs/dreamer.yaml + configs/dmc_pixels.yaml, and for plain Dreamer
-    the fine-tuning overrides of dreamer_finetune.yaml), resized to `s` (None: the official sizes);
-    -> (cfg, agent kwargs, agent class path)."""
-    from omegaconf import OmegaConf
-    cfg = OmegaConf.merge(OmegaConf.load(off.root / "configs" / "dreamer.yaml"),
-                          OmegaConf.load(off.root / "configs" / "dmc_pixels.yaml"))
-    OmegaConf.set_struct(cfg, False)
-    if s is not None:
-        cfg.rssm.update(deter=s.deter, hidden=s.hidden, stoch=s.stoch, discrete=s.classes, ensemble=1)
-        for key in ("encoder", "decoder"):
-            cfg[key].cnn_depth = s.depth
-        for key in ("reward_head", "actor", "critic"):
-            cfg[key].update(layers=s.layers, units=s.units)
-        cfg.task_head.units = s.disc_units
-        num_embodiments = s.num_embodiments
-    cfg.update(device=device, precision=precision)
-    agent = OmegaConf.load(off.root / "configs" / "agent" / f"{OFFICIAL_AGENT[method]}.yaml")
-    kwargs = {k: v for k, v in OmegaConf.to_container(agent).items()
-              if k not in ("_target_", "cfg", "obs_space", "act_spec")}
-    if method == "dreamer":      # trained on a task reward: the fine-tuning settings
-        ft = OmegaConf.load(off.root / "dreamer_finetune.yaml")
-        kwargs.update(grad_heads=list(ft.grad_heads), reward_norm=OmegaConf.to_container(ft.reward_norm),
-                      actor_ent=ft.actor_ent)
-    if "task_number" in kwargs:
-        kwargs["task_number"] = num_embodiments
-    if "diayn_hidden" in kwargs and s is not None:
-        kwargs["diayn_hidden"] = s.skill_units
-    return cfg, kwargs, agent["_target_"]
-
-
-def build_official(off, method: str, s: Optional[Sizes], act_dim: int = 6, **config_kw):
-    """The official agent of `method` (s=None: at the official sizes); config_kw go to official_config."""
-    cfg, kwargs, target = official_config(off, method, s, **config_kw)
-    module, cls = target.rsplit(".", 1)
-    klass = getattr(importlib.import_module(module), cls)
-    obs_space = {"observation": types.SimpleNamespace(shape=(3, 64, 64))}
-    act_spec = types.SimpleNamespace(shape=(s.act_dim if s is not None else act_dim,))
-    with contextlib.redirect_stdout(open(os.devnull, "w")):
-        agent = klass(cfg=cfg, obs_space=obs_space, act_spec=act_spec, **kwargs)
-    return agent
 
 
 def build_ours(method: str, s: Sizes) -> Agent:
@@ -299,23 +220,6 @@ def copy_official_into_ours(off_agent, ours: Agent, method: str, s: Sizes) -> Li
 # ---------------------------------------------------------------------------------------------------
 # Pinned sampling
 # ---------------------------------------------------------------------------------------------------
-class NoiseQueue:
-    """The same standard-normal draws for both actors, one per imagined step, checked by shape."""
-
-    def __init__(self, draws: List[Tensor], side: str):
-        self.draws, self.side, self.used = list(draws), side, 0
-
-    def pop(self, shape) -> Tensor:
-        if self.used >= len(self.draws):
-            raise RuntimeError(f"{self.side}: more actor noise draws than the {len(self.draws)} prepared")
-        eps = self.draws[self.used]
-        if tuple(eps.shape) != tuple(shape):
-            raise RuntimeError(f"{self.side}: noise draw {self.used} has shape {tuple(shape)}, "
-                               f"prepared {tuple(eps.shape)}")
-        self.used += 1
-        return eps.clone()
-
-
 def _st_mode(logits: Tensor) -> Tensor:
     """One-hot argmax with straight-through gradients (the pinned value of a latent sample)."""
     probs = logits.float().softmax(-1)
@@ -326,15 +230,16 @@ def _st_mode(logits: Tensor) -> Tensor:
 @contextlib.contextmanager
 def pinned(off, noise: List[Tensor], skill_idx: Optional[Tensor], num_skills: int):
     """Both sides: latents = straight-through mode; actor eps from `noise`; skills = `skill_idx`."""
-    ours_q, off_q = NoiseQueue(noise, "ours"), NoiseQueue(noise, "official")
+    # the same standard-normal draws for both actors, one per imagined step, checked by shape
+    ours_q, off_q = DrawQueue("ours", "actor noise", noise), DrawQueue("official", "actor noise", noise)
     saved = dict(st=our_rssm.onehot_st_sample, randn_like=torch.randn_like, randint=torch.randint,
                  onehot=off.common.OneHotDist.sample, normal=off.utils._standard_normal)
 
     def ours_randn_like(x, *a, **k):
-        return ours_q.pop(x.shape).to(x.dtype)
+        return ours_q.next(x.shape).clone().to(x.dtype)
 
     def off_standard_normal(shape, dtype=None, device=None):
-        return off_q.pop(shape).to(dtype)
+        return off_q.next(shape).clone().to(dtype)
 
     def off_onehot_sample(self, sample_shape=(), seed=None):
         return _st_mode(self.logits)
@@ -381,19 +286,6 @@ def make_batch(s: Sizes, method: str, seed: int = 0, num_skills: int = 50) -> Di
         idx = torch.randint(0, num_skills, (B, T), generator=g)
         b["skill"] = F.one_hot(idx, num_skills).float()
     return b
-
-
-def official_batch(b: Dict[str, Tensor]) -> Dict[str, Tensor]:
-    """The official replay layout. Its skill at step t is the skill that chose the action LEADING to obs t
-    (dreamer_pretrain.py stores `meta` with the obs the action produced), i.e. our skill[t-1]."""
-    B, T = b["action"].shape[:2]
-    d = dict(observation=b["image"], action=b["action"], is_first=b["is_first"],
-             is_terminal=torch.zeros(B, T, dtype=torch.bool),
-             reward=b.get("reward", torch.zeros(B, T))[..., None],
-             embodiment_id=b["embodiment_id"][..., None])
-    if "skill" in b:
-        d["skill"] = torch.cat([b["skill"][:, :1], b["skill"][:, :-1]], 1)
-    return d
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -603,7 +495,7 @@ def compare_method(off, method: str, s: Sizes, seed: int = 0) -> List[Row]:
         r_ours = run_ours(ours, batch)
         for q in (oq, fq):
             if q.used != H:
-                raise RuntimeError(f"{method}: {q.side} drew {q.used} actor noise tensors, expected {H} "
+                raise RuntimeError(f"{method}: {q.who} drew {q.used} actor noise tensors, expected {H} "
                                    "(its actor does not sample through the pinned call any more?)")
         terms = intrinsic_terms(method, ours, off_agent, r_off["seq"], r_ours["traj"])
 
@@ -721,36 +613,34 @@ def print_table(rows: List[Row]) -> float:
 def main_ddpg(argv) -> int:
     """--backbone ddpg: the state-based harnesses (parity_ddpg.py: DDPG and PEAC; parity_ddpg_explore.py:
     ICM, RND, Disagreement, ProtoRL, LBS, LBS-Context; parity_ddpg_skill.py: DIAYN, SMM, APS, CIC, BeCL,
-    DIAYN-Context), each with its own table; the last line is the max over all of them."""
+    DIAYN-Context), each run as its own command with its own table; the last line is the max over all of
+    them (each one's `parity_max_rel_err=` line)."""
     p = argparse.ArgumentParser(description=main_ddpg.__doc__)
     p.add_argument("--official", required=True, help="a CEURL checkout's DMC_state/ folder (HEAD)")
     p.add_argument("--official-73a970f", default="", help="DMC_state/ at commit 73a970f (the context ablations)")
     p.add_argument("--sizes", default="paper", choices=["paper", "small"])
     args = p.parse_args(argv)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import parity_ddpg
-    import parity_ddpg_explore
-    import parity_ddpg_skill
-
     common = ["--official", args.official, "--sizes", args.sizes]
     old = args.official_73a970f
-    worst = max(parity_ddpg.main(common),
-                parity_ddpg_explore.main(common + (["--ablations", old] if old else [])),
-                parity_ddpg_skill.main(common + (["--official-73a970f", old] if old else [])))
+    worst = 0.0
+    for script, extra in (("parity_ddpg.py", []), ("parity_ddpg_explore.py", ["--ablations", old] if old else []),
+                          ("parity_ddpg_skill.py", ["--official-73a970f", old] if old else [])):
+        rc, lines = run_script(script, common + extra)
+        last = [ln for ln in lines if ln.startswith("parity_max_rel_err=")]
+        if rc or not last:
+            raise SystemExit(f"benchmarks/{script} exited with status {rc}" + ("" if last else ", no parity line"))
+        worst = max(worst, float(last[-1].split("=", 1)[1].split()[0]))
     print(f"parity_max_rel_err={worst:.3g}  (backbone ddpg, every method)")
     return 0 if worst <= 1e-5 else 1
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if "--backbone" in argv:
-        i = argv.index("--backbone")
-        backbone = argv[i + 1] if i + 1 < len(argv) else ""
-        del argv[i:i + 2]
-        if backbone == "ddpg":
-            return main_ddpg(argv)
-        if backbone != "dreamer":
-            raise SystemExit(f"--backbone {backbone!r}: choices dreamer, ddpg")
+    backbone = take_option(argv, "--backbone")
+    if backbone == "ddpg":
+        return main_ddpg(argv)
+    if backbone not in (None, "dreamer"):
+        raise SystemExit(f"--backbone {backbone!r}: choices dreamer, ddpg")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--official", required=True, help="path to a CEURL checkout's DMC_image/ folder")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")

@@ -14,19 +14,17 @@
 Uniform random actions; an untimed reset and warm-up step first; ``--rounds N`` keeps the best of N
 interleaved rounds. Timings are single process, single
 thread (llvmpipe may use more cores for rasterisation), and noisy on a shared machine.
-:func:`robosuite_section` is what ``benchmarks/env_throughput.py`` calls.
+``benchmarks/env_throughput.py --robosuite TASKS`` runs this script's command line.
 """
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: F401  (the repository on sys.path)
 
 SUITE_OF_TASK = {"door": "robosuite_door", "lift": "robosuite_lift", "peg_in_hole": "robosuite_peg_in_hole"}
 

@@ -11,7 +11,7 @@
     # train.compile=true against eager, interleaved (the first, untimed update of the compiled side compiles)
     python benchmarks/update_throughput.py --preset paper --precision fp32 --compile-ab --rounds 3 --threads 1
     # backbone=drq: our DrQ update against RL-ViGen's algos/drq.py, and our PEAC-on-DrQ update
-    # (benchmarks/update_throughput_drq.py, which takes the options after --backbone drq)
+    # (runs benchmarks/update_throughput_drq.py with the options after --backbone drq)
     python benchmarks/update_throughput.py --backbone drq --official /path/to/RL-ViGen --size paper --rounds 2
 
 Measurements are INTERLEAVED: each round runs every side once (`--reps` timed updates each, the order
@@ -33,17 +33,16 @@ import resource
 import statistics
 import sys
 import time
-from pathlib import Path
-from typing import Callable, Dict, List
+from typing import Callable, Dict
 
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-for p in (str(REPO), str(REPO / "benchmarks")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
-
+import harness  # noqa: F401  (the repository on sys.path)
+from harness import ceurl_image
+from harness.machine import cpu_model, load_average
+from harness.scripts import run_script, take_option
+from harness.timing import interleaved, warm_up
 from dreamer_peac.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
 
@@ -65,25 +64,6 @@ def make_batch(B, T, A, N, obs, state_dim, device, reward=True):
     return {k: v.to(device) for k, v in b.items()}
 
 
-def cpu_model() -> str:
-    """The CPU as lscpu names it, its core count and its widest vector / matrix units."""
-    try:
-        info = open("/proc/cpuinfo").read()
-    except OSError:
-        import platform
-        return platform.processor() or "unknown CPU"
-    name = next((l.split(":", 1)[1].strip() for l in info.splitlines() if l.startswith("model name")), "unknown CPU")
-    flags = set(next((l.split(":", 1)[1].split() for l in info.splitlines() if l.startswith("flags")), []))
-    units = [u for u, f in (("AMX", "amx_tile"), ("AVX512-BF16", "avx512_bf16"), ("AVX-512", "avx512f"),
-                            ("AVX2", "avx2")) if f in flags][:2]
-    return f"{name}, {os.cpu_count()} cores{', ' + '/'.join(units) if units else ''}"
-
-
-def sync(device):
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-
-
 def build_ours(args, precision: str, device, compile_: bool = None) -> Agent:
     compile_ = args.compile if compile_ is None else compile_
     over = [f"preset={args.preset}", f"method={args.method}", f"phase={args.phase}",
@@ -103,12 +83,11 @@ def build_official_update(args, device) -> Callable[[], None]:
         raise SystemExit("--official compares method=dreamer phase=train obs=pixels only")
     if args.preset != "paper":
         raise SystemExit("--official runs the official sizes: use --preset paper")
-    import parity_official as P
-    off = P.load_official(args.official)
+    off = ceurl_image.load_official(args.official)
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        agent = P.build_official(off, "dreamer", None, act_dim=A, device=device.type, precision=32,
-                                 num_embodiments=N)
-    data = P.official_batch(make_batch(args.batch, args.length, A, N, "pixels", STATE_DIM, device))
+        agent = ceurl_image.build_official(off, "dreamer", None, act_dim=A, device=device.type, precision=32,
+                                           num_embodiments=N)
+    data = ceurl_image.official_batch(make_batch(args.batch, args.length, A, N, "pixels", STATE_DIM, device))
     data = {k: v.to(device) for k, v in data.items()}
     step = [0]
 
@@ -117,28 +96,6 @@ def build_official_update(args, device) -> Callable[[], None]:
             agent.update(data, step[0])
         step[0] += 1
     return update
-
-
-def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int, device,
-                cpu_ms: Dict[str, List[float]] = None) -> Dict[str, List[float]]:
-    """Round-robin timing, the order rotated each round. -> {side: [wall ms of every timed update]}; the
-    process CPU ms of each update (all threads; less sensitive than wall-clock to other jobs on a shared
-    machine) go into `cpu_ms` when given."""
-    names = list(sides)
-    times = {n: [] for n in names}
-    for r in range(rounds):
-        order = names[r % len(names):] + names[:r % len(names)]
-        for n in order:
-            for _ in range(reps):
-                sync(device)
-                t, c = time.perf_counter(), time.process_time()
-                sides[n]()
-                sync(device)
-                times[n].append((time.perf_counter() - t) * 1000)
-                if cpu_ms is not None:
-                    cpu_ms.setdefault(n, []).append((time.process_time() - c) * 1000)
-        print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {times[n][-1]:.0f} ms" for n in order), flush=True)
-    return times
 
 
 PHASES = {"wm.loss": "world-model forward (encoder, RSSM observe, decoder, heads)",
@@ -212,15 +169,14 @@ def count_ops(agent: Agent, batch) -> Dict[str, object]:
 
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
-    if "--backbone" in argv:
-        i = argv.index("--backbone")
-        backbone = argv[i + 1] if i + 1 < len(argv) else ""
-        del argv[i:i + 2]
-        if backbone == "drq":
-            import update_throughput_drq
-            return update_throughput_drq.main(argv)
-        if backbone != "dreamer":
-            raise SystemExit(f"--backbone {backbone!r}: choices dreamer, drq (ddpg: "
+    backbone = take_option(argv, "--backbone")
+    if backbone == "drq":
+        rc, _ = run_script("update_throughput_drq.py", argv)
+        if rc:
+            raise SystemExit(rc)
+        return
+    if backbone not in (None, "dreamer"):
+        raise SystemExit(f"--backbone {backbone!r}: choices dreamer, drq (ddpg: "
                              "benchmarks/update_throughput_ddpg.py)")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="paper", choices=["paper", "small", "cpu"])
@@ -296,20 +252,16 @@ def main(argv=None):
         sides["official[fp32]"] = build_official_update(args, device)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    for name, fn in sides.items():
-        t = time.perf_counter()
-        for _ in range(args.warmup):
-            fn()
-        print(f"warm-up {name}: {time.perf_counter() - t:.1f} s ({args.warmup} updates)", flush=True)
+    warm_up(sides, args.warmup)
     print(f"cpu: {cpu_model()}; torch {torch.__version__}")
     print(f"device={device} preset={args.preset} batch={args.batch}x{args.length} threads={torch.get_num_threads()} "
           f"method={args.method} phase={args.phase} rounds={args.rounds} reps={args.reps} (interleaved)")
-    cpu: Dict[str, List[float]] = {}
-    times = interleaved(sides, args.rounds, args.reps, device, cpu)
+    t = interleaved(sides, args.rounds, args.reps, sync=torch.cuda.synchronize if device.type == "cuda" else None)
+    times, cpu = t.wall, t.cpu
     print(f"{'side':<24} {'min ms':>9} {'median ms':>10} {'updates/s (min)':>16} {'CPU ms (min)':>13}")
     for name, ts in times.items():
         print(f"{name:<24} {min(ts):9.1f} {statistics.median(ts):10.1f} {1000 / min(ts):16.3f} {min(cpu[name]):13.1f}")
-    print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
+    print(f"load average: {load_average()} (other jobs share these cores)")
     if device.type == "cuda":
         print(f"peak_cuda_memory_mb={torch.cuda.max_memory_allocated() / 2**20:.0f}")
     print(f"peak_rss_mb={resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")

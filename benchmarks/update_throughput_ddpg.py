@@ -8,7 +8,7 @@ Paper size (configs/agent/ddpg.yaml, peac.yaml): width 1024, batch 1024, walker 
 actions, 5 embodiments, PEAC history 10; fp32 on CPU, one thread (--threads to change), both sides in
 one process. Our side: dreamer_peac.ddpg.agent.DDPGAgent.update(batch) (method=ddpg phase=train, and
 method=peac phase=pretrain); the official side: its own `update(replay_iter, step)` (use_tb off, as its
-pretrain.yaml) fed one prepared batch through an iterator (benchmarks/official_state.py), so neither side
+pretrain.yaml) fed one prepared batch through an iterator (benchmarks/harness/ceurl_state.py), so neither side
 times its replay sampler. Both draw their exploration noise from torch's RNG and step their real Adam
 optimisers.
 
@@ -21,35 +21,18 @@ official / ours (> 1: ours is faster). Last lines, machine-readable: `update_ms[
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
-import platform
 import statistics
-import sys
-import time
-from pathlib import Path
-from typing import Callable, Dict, List
+from typing import Callable, Dict
 
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-for p in (str(REPO), str(REPO / "benchmarks")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
-
-import parity_ddpg as P  # noqa: E402
+import harness  # noqa: F401  (the repository on sys.path)
+from harness import ceurl_state as O
+from harness import ddpg_parity as P
+from harness.machine import cpu_name, load_average
+from harness.timing import interleaved, warm_up
 
 SMOKE = P.Sizes(hidden=64, batch=64)
-
-
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def ours_update(method: str, s: P.Sizes) -> Callable[[], None]:
@@ -59,26 +42,9 @@ def ours_update(method: str, s: P.Sizes) -> Callable[[], None]:
 
 
 def official_update(off, method: str, s: P.Sizes) -> Callable[[], None]:
-    import official_state as O
     agent = P.build_official(off, method, s, use_tb=False)
     batch = O.official_batch(P.make_batch(method, s), history=method != "ddpg")
     return O.update_closure(off, agent, batch)
-
-
-def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int):
-    names = list(sides)
-    wall: Dict[str, List[float]] = {n: [] for n in names}
-    cpu: Dict[str, List[float]] = {n: [] for n in names}
-    for r in range(rounds):
-        order = names[r % len(names):] + names[:r % len(names)]
-        for n in order:
-            for _ in range(reps):
-                t, c = time.perf_counter(), time.process_time()
-                sides[n]()
-                wall[n].append((time.perf_counter() - t) * 1000)
-                cpu[n].append((time.process_time() - c) * 1000)
-        print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {wall[n][-1]:.0f} ms" for n in order), flush=True)
-    return wall, cpu
 
 
 def profile_peac(s: P.Sizes, top: int) -> None:
@@ -109,30 +75,25 @@ def main(argv=None) -> Dict[str, float]:
     bad = [m for m in methods if m not in ("ddpg", "peac")]
     if bad or not methods:
         raise SystemExit(f"--methods: {bad or 'empty'}; choose among ddpg,peac")
-    print(f"cpu: {cpu_model()}  torch {torch.__version__}  threads={torch.get_num_threads()}  fp32  "
+    print(f"cpu: {cpu_name()}  torch {torch.__version__}  threads={torch.get_num_threads()}  fp32  "
           f"width={s.hidden} batch={s.batch} obs={s.obs_dim} act={s.act_dim} history={s.history}")
     if args.profile:
         profile_peac(s, args.profile)
         return {}
-    off = None
-    if args.official:
-        import official_state as O
-        off = O.load_official(args.official)
+    off = O.load_official(args.official) if args.official else None
     sides: Dict[str, Callable[[], None]] = {}
     for m in methods:
         sides[f"ours/{m}"] = ours_update(m, s)
         if off is not None:
             sides[f"official/{m}"] = official_update(off, m, s)
-    with contextlib.redirect_stdout(io.StringIO()):
-        for fn in sides.values():
-            for _ in range(args.warmup):
-                fn()
+    warm_up(sides, args.warmup, quiet=True)
     print(f"rounds={args.rounds} reps={args.reps} (interleaved)")
-    wall, cpu = interleaved(sides, args.rounds, args.reps)
+    t = interleaved(sides, args.rounds, args.reps)
+    wall, cpu = t.wall, t.cpu
     print(f"{'side':<16} {'min ms':>9} {'median ms':>10} {'CPU ms (min)':>13}")
     for n in sides:
         print(f"{n:<16} {min(wall[n]):9.1f} {statistics.median(wall[n]):10.1f} {min(cpu[n]):13.1f}")
-    print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
+    print(f"load average: {load_average()} (other jobs share these cores)")
     out = {}
     for n in sides:
         out[f"update_ms[{n}]"] = min(wall[n])

@@ -5,8 +5,8 @@
     python benchmarks/update_throughput.py --backbone drq --official DIR --smoke     # width 32, batch 4
 (or `python benchmarks/update_throughput_drq.py ...` with the same options.)
 
-DIR: an RL-ViGen checkout or an export of `algos utils.py` (benchmarks/parity_drq.py imports it; nothing of it is
-copied here). Sizes: `paper` = width 1024, batch 256 (drq_config.yaml:22, :49); `cpu` = width 256, batch 64
+DIR: an RL-ViGen checkout or an export of `algos utils.py` (benchmarks/harness/rlvigen.py imports it; nothing of it
+is copied here). Sizes: `paper` = width 1024, batch 256 (drq_config.yaml:22, :49); `cpu` = width 256, batch 64
 (configs/drq/preset/cpu.yaml). 84x84 frames, 3 stacked (9 channels), 7 actions, fp32 on CPU, one thread
 (--threads to change), all sides in one process on one prepared batch (random uint8 frames), so no side
 times a replay sampler. Sides:
@@ -28,28 +28,17 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
-import time
-from pathlib import Path
-from typing import Callable, Dict, List
+from typing import Callable, Dict
 
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-for p in (str(REPO), str(REPO / "benchmarks")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
-
-import parity_drq as P  # noqa: E402
+import harness  # noqa: F401  (the repository on sys.path)
+from harness import rlvigen as P
+from harness.machine import cpu_model, load_average
+from harness.timing import interleaved, warm_up
 
 SIZES = {"paper": P.Sizes(1024, 256), "cpu": P.Sizes(256, 64), "smoke": P.Sizes(32, 4)}
 HISTORY = 10                  # configs/drq/backbone.yaml ddpg.history (the paper's Robosuite PEAC table)
-
-
-def cpu_model() -> str:
-    """The CPU as /proc/cpuinfo names it, with its core count and widest vector units."""
-    from update_throughput import cpu_model as full
-    return full()
 
 
 def peac_batch(s: P.Sizes, seed: int = 0) -> Dict[str, torch.Tensor]:
@@ -76,22 +65,6 @@ def rlvigen_update(ns, s: P.Sizes) -> Callable[[], None]:
     agent = P.build_official(ns, s, use_tb=False)
     batch = P.official_batch(P.make_batch(s))
     return lambda: agent.update(iter([batch]), 0)
-
-
-def interleaved(sides: Dict[str, Callable[[], None]], rounds: int, reps: int):
-    names = list(sides)
-    wall: Dict[str, List[float]] = {n: [] for n in names}
-    cpu: Dict[str, List[float]] = {n: [] for n in names}
-    for r in range(rounds):
-        order = names[r % len(names):] + names[:r % len(names)]
-        for n in order:
-            for _ in range(reps):
-                t, c = time.perf_counter(), time.process_time()
-                sides[n]()
-                wall[n].append((time.perf_counter() - t) * 1000)
-                cpu[n].append((time.process_time() - c) * 1000)
-        print(f"round {r + 1}/{rounds}: " + "  ".join(f"{n} {wall[n][-1]:.0f} ms" for n in order), flush=True)
-    return wall, cpu
 
 
 def main(argv=None) -> Dict[str, float]:
@@ -124,18 +97,15 @@ def main(argv=None) -> Dict[str, float]:
         sides["rlvigen/drq"] = rlvigen_update(ns, s)
     if "peac" in methods:
         sides["ours/peac"] = ours_update(s, "peac")
-    for name, fn in sides.items():
-        t = time.perf_counter()
-        for _ in range(args.warmup):
-            fn()
-        print(f"warm-up {name}: {time.perf_counter() - t:.1f} s ({args.warmup} updates)", flush=True)
+    warm_up(sides, args.warmup)
     print(f"rounds={rounds} reps={args.reps} (interleaved)")
-    wall, cpu = interleaved(sides, rounds, args.reps)
+    t = interleaved(sides, rounds, args.reps)
+    wall, cpu = t.wall, t.cpu
     print(f"{'side':<14} {'median ms':>10} {'min ms':>9} {'CPU median ms':>14} {'CPU min ms':>11}")
     for n in sides:
         print(f"{n:<14} {statistics.median(wall[n]):10.1f} {min(wall[n]):9.1f} {statistics.median(cpu[n]):14.1f} "
               f"{min(cpu[n]):11.1f}")
-    print(f"load average: {' '.join(open('/proc/loadavg').read().split()[:3])} (other jobs share these cores)")
+    print(f"load average: {load_average()} (other jobs share these cores)")
     out: Dict[str, float] = {}
     for n in sides:
         out[f"update_ms[{n}]"] = statistics.median(wall[n])

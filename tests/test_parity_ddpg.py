@@ -5,7 +5,7 @@ Skipped unless CEURL_DMC_STATE points to the DMC_state/ folder of a thu-ml/CEURL
 CEURL_DMC_IMAGE to its DMC_image/ folder, with DMC_state/ beside it):
     CEURL_DMC_STATE=/path/to/CEURL/DMC_state .venv/bin/python -m pytest -q tests/test_parity_ddpg.py
 Small widths (64, batch 32), fp32 on CPU, one thread. The official modules are imported in this process:
-benchmarks/official_state.py puts their top-level names `utils` / `agent` in sys.modules only while
+benchmarks/harness/ceurl_state.py puts their top-level names `utils` / `agent` in sys.modules only while
 importing them.
 """
 from __future__ import annotations
@@ -84,7 +84,7 @@ def test_catches_a_deviation(extra, row):
 
 
 def test_loader_leaves_no_top_level_names():
-    import official_state as O
+    from harness import ceurl_state as O
     before = {n for n in sys.modules if n in ("utils", "agent", "hydra") or n.startswith("agent.")}
     off = O.load_official(OFFICIAL)
     after = {n for n in sys.modules if n in ("utils", "agent", "hydra") or n.startswith("agent.")}

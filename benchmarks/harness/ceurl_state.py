@@ -1,20 +1,21 @@
 """The official state-based agents (thu-ml/CEURL `DMC_state/`), imported from a checkout and driven directly.
 
-    import official_state as O
+    from harness import ceurl_state as O
     off = O.load_official("/path/to/CEURL/DMC_state")
-    agent = O.build_official(off, "peac")                 # paper sizes from its configs/agent/peac.yaml
+    agent = off.peac.PEACAgent(**O.official_kwargs(off, "peac"))   # paper sizes from its configs/agent/peac.yaml
     rec = O.run_update(off, agent, O.official_batch(batch), noise=(eps_critic, eps_actor))
 
 Nothing of the official code is copied here, and none of its files is edited. `load_official` imports
 `agent/ddpg.py`, `agent/peac.py` and `utils.py` from the given folder with torch (CPU is fine). The only
 module it needs that this project does not install is `hydra`: the agent files import it at the top and
 never call it (the agents are built by `hydra.utils.instantiate` in pretrain.py:29-34, which
-`build_official` does by hand), so an empty placeholder module stands in when hydra is missing.
+is done here by hand), so an empty placeholder module stands in when hydra is missing.
 `omegaconf` (imported by utils.py:10) is a dependency of this project.
 
 The official folder uses the top-level module names `utils` and `agent`. They are put in `sys.modules`
-only while the official files import, and the previous entries (if any) are restored afterwards; the
-imported modules keep their own references, so a process can hold this and other code side by side.
+only while the official files import, and the previous entries (if any) are restored afterwards
+(harness/isolation.py); the imported modules keep their own references, so a process can hold this and
+other code side by side.
 
 Driving one update (`run_update`):
 - the batch goes in through the replay iterator the official `update(replay_iter, step)` pulls from
@@ -35,18 +36,16 @@ Driving one update (`run_update`):
 from __future__ import annotations
 
 import contextlib
-import importlib
-import io
-import sys
 import types
 from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple
 
 import torch
 
+from harness.compare import DrawQueue, GradRecorder
+from harness.isolation import official_import
+
 Tensor = torch.Tensor
-def _ours(name: str) -> bool:
-    return name in ("utils", "agent") or name.startswith("agent.")
 
 
 def load_official(path: str, modules: Sequence[str] = ("agent.ddpg", "agent.peac")) -> types.SimpleNamespace:
@@ -61,31 +60,12 @@ def load_official(path: str, modules: Sequence[str] = ("agent.ddpg", "agent.peac
         raise SystemExit(f"--official {path}: missing {missing}. Point it at the DMC_state/ folder of a CEURL "
                          "checkout (git clone https://github.com/thu-ml/CEURL); the context ablations live in "
                          "one exported at commit 73a970f (git archive 73a970f DMC_state | tar -x -C DIR).")
-    saved = {n: sys.modules.pop(n) for n in list(sys.modules) if _ours(n)}
-    placeholder = False
-    try:
-        importlib.import_module("hydra")
-    except ImportError:
-        sys.modules["hydra"] = types.ModuleType("hydra")   # imported, never used, by agent/*.py
-        placeholder = True
-    sys.path.insert(0, str(root))
-    try:
-        importlib.invalidate_caches()
+    with official_import(root, placeholders=["hydra"]) as clone:    # hydra: imported, never used, by agent/*.py
         ns = types.SimpleNamespace(root=root, mods={})
-        ns.utils = importlib.import_module("utils")
+        ns.utils = clone.load("utils")
         for m in modules:
-            ns.mods[m] = importlib.import_module(m)
+            ns.mods[m] = clone.load(m)
             setattr(ns, m.rsplit(".", 1)[-1], ns.mods[m])
-        for mod in (ns.utils, *ns.mods.values()):
-            if not str(mod.__file__).startswith(str(root)):
-                raise RuntimeError(f"{mod.__name__} came from {mod.__file__}, not from {root}")
-    finally:
-        sys.path.remove(str(root))
-        for n in [n for n in sys.modules if _ours(n)]:
-            sys.modules.pop(n)
-        sys.modules.update(saved)
-        if placeholder:
-            sys.modules.pop("hydra", None)
     return ns
 
 
@@ -120,24 +100,14 @@ def official_kwargs(off, name: str, obs_dim: int = 24, act_dim: int = 6, num_emb
     return kw
 
 
-def build_official(off, name: str, **kw):
-    """The official DDPGAgent (`ddpg`) or PEACAgent (`peac`); keyword arguments go to official_kwargs."""
-    klass = {"ddpg": off.ddpg.DDPGAgent, "peac": off.peac.PEACAgent}[name]
-    with contextlib.redirect_stdout(io.StringIO()):      # PEACAgent prints its context dim
-        return klass(**official_kwargs(off, name, **kw))
-
-
-def modules(agent) -> Dict[str, torch.nn.Module]:
-    """The agent's networks by attribute name (critic_target included)."""
-    out = {"actor": agent.actor, "critic": agent.critic, "critic_target": agent.critic_target}
-    if hasattr(agent, "task_model"):
-        out["task_model"] = agent.task_model
-    return out
-
-
-def named_parameters(agent) -> Dict[str, Tensor]:
-    """{'actor.trunk.0.weight': tensor, ...} over modules(agent)."""
-    return {f"{m}.{n}": p for m, mod in modules(agent).items() for n, p in mod.named_parameters()}
+def named_parameters(agent, attrs: Optional[Sequence[str]] = None) -> Dict[str, Tensor]:
+    """{'actor.trunk.0.weight': tensor, ...} of the agent's actor, critic, critic_target (the target included)
+    and the modules named by `attrs` (None: its task_model where it has one)."""
+    if attrs is None:
+        attrs = ["task_model"] if hasattr(agent, "task_model") else []
+    mods = {"actor": agent.actor, "critic": agent.critic, "critic_target": agent.critic_target,
+            **{a: getattr(agent, a) for a in attrs}}
+    return {f"{m}.{n}": p for m, mod in mods.items() for n, p in mod.named_parameters()}
 
 
 def optimisers(agent) -> Dict[str, torch.optim.Optimizer]:
@@ -165,21 +135,14 @@ def official_batch(batch: Dict[str, Tensor], history: bool) -> Tuple[Tensor, ...
     return out
 
 
-class NoiseQueue:
+class NoiseQueue(DrawQueue):
     """Stands in for utils._standard_normal: hands out the given draws in order, checking each shape."""
 
     def __init__(self, draws: Sequence[Tensor]):
-        self.draws, self.used = list(draws), 0
+        super().__init__("official", "noise", draws)
 
     def __call__(self, shape, dtype=None, device=None):
-        if self.used >= len(self.draws):
-            raise RuntimeError(f"official: noise draw {self.used + 1} requested, {len(self.draws)} prepared")
-        eps = self.draws[self.used]
-        if tuple(eps.shape) != tuple(shape):
-            raise RuntimeError(f"official: noise draw {self.used} has shape {tuple(shape)}, prepared "
-                               f"{tuple(eps.shape)}")
-        self.used += 1
-        return eps.to(dtype=dtype, device=device).clone()   # the caller scales it in place
+        return self.next(shape).to(dtype=dtype, device=device).clone()   # the caller scales it in place
 
 
 @contextlib.contextmanager
@@ -206,17 +169,9 @@ def run_update(off, agent, batch: Tuple[Tensor, ...], noise: Optional[Sequence[T
         raise ValueError(f"step {step}: the official update skips steps not divisible by "
                          f"{agent.update_every_steps} (ddpg.py:297-298)")
     out: Dict = {"grads": {}}
-    handles = []
+    rec = None
     if record:
-        names = {id(p): n for n, p in named_parameters(agent).items()}
-
-        def hook_for(opt):
-            def hook(optimizer, args, kwargs):
-                for group in optimizer.param_groups:
-                    for p in group["params"]:
-                        out["grads"][names[id(p)]] = None if p.grad is None else p.grad.detach().clone()
-            return hook
-        handles = [opt.register_step_pre_hook(hook_for(opt)) for opt in optimisers(agent).values()]
+        rec = GradRecorder(named_parameters(agent), list(optimisers(agent).values()), grads=out["grads"])
         if hasattr(agent, "compute_intr_reward"):
             orig = agent.compute_intr_reward
 
@@ -232,8 +187,8 @@ def run_update(off, agent, batch: Tuple[Tensor, ...], noise: Optional[Sequence[T
         if q is not None and q.used != len(q.draws):
             raise RuntimeError(f"official: {q.used} noise draws used, {len(q.draws)} prepared")
     finally:
-        for h in handles:
-            h.remove()
+        if rec is not None:
+            rec.close()
         if record and "compute_intr_reward" in vars(agent):
             del agent.compute_intr_reward
     if record:
