@@ -22,15 +22,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
+import harness  # noqa: F401  (the repository on sys.path)
 from dreamer_peac.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
 from dreamer_peac.nets import heads  # noqa: E402

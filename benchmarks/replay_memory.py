@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import harness  # noqa: F401  (the repository on sys.path)
 from dreamer_peac.replay import Replay  # noqa: E402
 
 FRAME = (3, 64, 64)

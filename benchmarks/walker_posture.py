@@ -12,12 +12,10 @@ this script measures them directly on the policy's own episodes (eval mode, env 
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import harness  # noqa: F401  (the repository on sys.path)
 
 
 def main(argv=None) -> int:
