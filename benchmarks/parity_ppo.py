@@ -7,8 +7,8 @@ rsl_rl/rsl_rl/algorithms/ppo.py with its modules/actor_critic.py and storage/rol
 DIR is a checkout of the reference, or an export of its rsl_rl/ folder at the commit the notes cite:
     git clone https://github.com/ZiwenZhuang/parkour && git -C parkour archive 96317ac rsl_rl | tar -x -C DIR
 (--parkour DIR instead of the variable). Nothing of the fork is copied here and none of its files is edited:
-`load_fork` puts DIR/rsl_rl on sys.path and imports the package `rsl_rl` as it is (it needs torch and numpy
-only); the blob hashes of the three files are printed against those of 96317ac.
+`load_fork` imports the package `rsl_rl` from DIR/rsl_rl as it is (it needs torch and numpy only), within
+harness.isolation.official_import; the blob hashes of the three files are printed against those of 96317ac.
 
 One full update on each side (fp32, deterministic algorithms, one CPU thread by default):
 1. The fork's ActorCritic(S, S, A, [512, 256, 128] x2, elu, init_noise_std 1.0, mu_activation tanh) and its
@@ -55,9 +55,11 @@ from typing import Dict, List, Optional
 import torch
 
 REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+for _p in (REPO, REPO / "benchmarks"):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 
+from harness.isolation import official_import  # noqa: E402
 from dreamer_peac.backbones.ppo.algorithm import PPO  # noqa: E402
 from dreamer_peac.backbones.ppo.config import PPOConfig  # noqa: E402
 from dreamer_peac.backbones.ppo.nets import ActorCritic  # noqa: E402
@@ -103,19 +105,15 @@ def git_blob(path: Path) -> str:
 
 
 def load_fork(path: str):
-    """The fork's modules, imported unmodified: (ppo module, ActorCritic, {file: matches 96317ac})."""
+    """The fork's modules, imported unmodified: (ppo module, ActorCritic, {file: matches 96317ac}). The import
+    runs in harness.isolation.official_import, so sys.path and sys.modules are as before afterwards (an
+    installed `rsl_rl`, such as rsl-rl-lib's, is put aside meanwhile and comes back)."""
     root = fork_root(path)
-    loaded = sys.modules.get("rsl_rl")
-    if loaded is not None and not str(Path(loaded.__file__).resolve()).startswith(str(root)):
-        raise RuntimeError(f"another rsl_rl is already imported ({loaded.__file__}); run in a fresh process")
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    import rsl_rl.algorithms.ppo as fork_ppo  # noqa: E402
-    from rsl_rl.modules.actor_critic import ActorCritic as ForkActorCritic  # noqa: E402
-    if not str(Path(fork_ppo.__file__).resolve()).startswith(str(root)):
-        raise RuntimeError(f"imported {fork_ppo.__file__}, not the fork under {root}")
+    with official_import(root, top=("rsl_rl",)) as clone:
+        fork_ppo = clone.load("rsl_rl.algorithms.ppo")
+        fork_ac = clone.load("rsl_rl.modules.actor_critic")
     same = {name: git_blob(root / name) == blob for name, blob in FORK_FILES.items()}
-    return fork_ppo, ForkActorCritic, same
+    return fork_ppo, fork_ac.ActorCritic, same
 
 
 # ---------------------------------------------------------------------------------------------- rows
@@ -132,8 +130,8 @@ class Row:
 
 
 def compare(name: str, ours, fork, note: str = "") -> Row:
-    a = torch.as_tensor(ours).detach().double().cpu().reshape(-1)
-    b = torch.as_tensor(fork).detach().double().cpu().reshape(-1)
+    a, b = (x.detach().double().cpu().reshape(-1) if torch.is_tensor(x)
+            else torch.tensor(x, dtype=torch.float64).reshape(-1) for x in (ours, fork))
     if a.shape != b.shape:
         return Row(name, float("inf"), float("inf"), f"shape {tuple(a.shape)} vs {tuple(b.shape)}")
     if not (torch.isfinite(a).all() and torch.isfinite(b).all()):

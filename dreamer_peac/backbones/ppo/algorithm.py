@@ -22,17 +22,20 @@ run is reproducible and its checkpoint holds the generator's state.
 Why a PPO written here and not rsl-rl-lib: rsl-rl-lib (PyPI, BSD-3; 6.1.0 checked, the maintained
 library the reference forks) installs beside this project's pins (`pip install --dry-run` with torch
 2.13.0 and numpy 1.26.4 as constraints resolves them unchanged, adding tensordict 0.15.7, onnx,
-onnxscript, tensorboard and GitPython), and it could carry a method's reward only by subclassing its
-PPO: its one reward hook is its built-in RND extension (rewards from the next observation alone,
-scaled by the env's step_dt, inside process_env_step), not a reward of (s, a, s', history) computed
-once per rollout, and its storage keeps no (s, a) history for a discriminator trained beside PPO. The
-deciding point is the parity the issue asks for: its update is not the fork's. It clips the actor's and
-the critic's gradients separately (algorithms/ppo.py: two clip_grad_norm_ calls) where the fork clips
-one global norm, it clamps the std where the distribution is built (std_range, on use) where the fork
-clamps the std parameter after the update, and it feeds TensorDict observation groups through its own
-MLPModel; so one update on the same rollout and weights cannot match the fork's within 1e-5 whenever
-the global gradient norm exceeds max_grad_norm (as it does at the first update). This core is the
-fork's algorithm at about 300 lines, with the hook (backbones/ppo/hook.py) and a seeded permutation.
+onnxscript, tensorboard and GitPython), but it cannot host the method modules without being rewritten
+around them: its one reward hook is its built-in RND extension (a reward of the next observation alone,
+scaled by the env's step_dt, inside process_env_step), not a reward of (s, a, s', history) computed once
+per rollout, its rollout storage keeps no (s, a) history for a discriminator trained beside PPO, and its
+PPO takes TensorDict observation groups through its own MLPModel and runner. Nor is its update the
+fork's: it clips the actor's and the critic's gradients separately (algorithms/ppo.py, two
+clip_grad_norm_ calls) where the fork clips one global norm over actor, critic and std, and it clamps
+the std where the distribution is built (std_range, on use) where the fork clamps the std parameter
+after the update; the two agree while the global norm stays under max_grad_norm and the std above its
+minimum, and part once either binds (the paper's minimum std 0.2 binds once the policy's std has
+shrunk to it; benchmarks/parity_ppo.py at --size tiny, where the norm clip binds, measured max_rel 3.2
+with the actor's and the critic's norms clipped apart).
+So this core is the fork's algorithm, written here, with the hook (backbones/ppo/hook.py) and a seeded
+permutation; it matches the fork's ppo.py exactly (benchmarks/parity_ppo.py).
 """
 from __future__ import annotations
 
