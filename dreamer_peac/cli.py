@@ -56,28 +56,49 @@ def int_list(key: str, values: Sequence[str]) -> List[int]:
         raise ConfigError(f"{key}= takes comma-separated integers (e.g. {key}=0,1,2); got {','.join(values)}") from None
 
 
-def cmd_protocol(args) -> int:
-    from .protocol import run_protocol
+def grid_seeds(lists) -> Optional[List[int]]:
+    """seeds= of a grid command; None when not given (the paper's count: protocol.paper_seeds)."""
+    return int_list("seeds", lists["seeds"]) if "seeds" in lists else None
 
-    lists, ft, rest = grid_words(args.overrides, ["seeds", "tasks"])
-    run_protocol(rest, seeds=int_list("seeds", lists.get("seeds", ["0"])), tasks=lists.get("tasks"),
-                 root=args.root, finetune_overrides=ft)
+
+def grid_unseen(lists) -> str:
+    """unseen= of a grid command (auto | finetune | zero_shot; protocol.py), one value."""
+    values = lists.get("unseen", ["auto"])
+    if len(values) != 1:
+        raise ConfigError(f"unseen= takes one of auto, finetune, zero_shot; got {','.join(values) or 'nothing'}")
+    return values[0]
+
+
+def cmd_protocol(args) -> int:
+    import envs
+
+    from .config import load_config
+    from .protocol import paper_seeds, run_protocol
+
+    lists, ft, rest = grid_words(args.overrides, ["seeds", "tasks", "unseen"])
+    seeds = grid_seeds(lists)
+    if seeds is None:
+        probe = load_config(PHASE_DEFAULTS["pretrain"] + rest)
+        seeds, why = paper_seeds(probe.backbone, envs.get_suite(probe.env.suite))
+        print(f"[protocol] seeds={','.join(map(str, seeds))}: {why} (give seeds= to choose)")
+    run_protocol(rest, seeds=seeds, tasks=lists.get("tasks"), root=args.root, finetune_overrides=ft,
+                 unseen=grid_unseen(lists))
     return 0
 
 
 def cmd_sweep(args) -> int:
     from .sweep import SweepOptions, run_sweep
 
-    lists, ft, rest = grid_words(args.overrides, ["methods", "suites", "seeds", "tasks", "backbones"])
+    lists, ft, rest = grid_words(args.overrides, ["methods", "suites", "seeds", "tasks", "backbones", "unseen"])
     for key in ("methods", "suites"):
         if not lists.get(key):
             raise ConfigError(f"sweep needs {key}=a,b (e.g. methods=peac_lbs,lbs suites=walker_mass)")
     opts = SweepOptions(root=args.root, address=args.address, gpus_per_run=args.gpus_per_run,
                         cpus_per_run=args.cpus_per_run, retries=args.retries, dry_run=args.dry_run,
                         refresh_s=args.refresh, report=not args.no_report, report_reps=args.reps)
-    return run_sweep(lists["methods"], lists["suites"], int_list("seeds", lists.get("seeds", ["0"])),
+    return run_sweep(lists["methods"], lists["suites"], grid_seeds(lists),
                      tasks=lists.get("tasks"), overrides=rest, finetune_overrides=ft, opts=opts,
-                     backbones=lists.get("backbones") or ())
+                     backbones=lists.get("backbones") or (), unseen=grid_unseen(lists))
 
 
 def cmd_eval(args) -> int:
@@ -145,8 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("overrides", nargs="*", help="key=value config overrides")
         sp.add_argument("--resume", metavar="RUN_DIR", help="resume this run folder")
         add_trust_flag(sp)
-    sp = sub.add_parser("protocol", help="pretrain per seed, then fine-tune every task (seeds=0,1,2; "
-                                         "tasks=a,b; finetune.KEY=VALUE for the fine-tuning runs only)")
+    sp = sub.add_parser("protocol", help="pretrain per seed, then fine-tune every task (seeds=0,1,2, default "
+                                         "the paper's count; tasks=a,b; unseen=auto|finetune|zero_shot; "
+                                         "finetune.KEY=VALUE for the fine-tuning runs only)")
     sp.add_argument("overrides", nargs="*")
     sp.add_argument("--root", default="runs/protocol", help="folder for the grid's runs")
     add_trust_flag(sp)

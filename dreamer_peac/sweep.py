@@ -26,7 +26,7 @@ workers (another runtime_env) are never handed a GPU run, nor GPU-run workers an
 Each attempt's line in sweep_attempts.jsonl records its Ray GPU ids, CUDA_VISIBLE_DEVICES, EGL device
 and Ray node.
 
-Files: <root>/<method>-<suite>/s<seed>/{pretrain,finetune-<task>}/ (runs), each with
+Files: <root>/<method>-<suite>/s<seed>/{pretrain,finetune-<task>,finetune-<task>-on-<unseen>}/ (runs), each with
 sweep_attempts.jsonl (one line per attempt: sweep id, attempt, host, pid, resumed from frame);
 <root>/sweep.csv (the live table); <root>/report/ (the report).
 """
@@ -66,19 +66,21 @@ class SweepOptions:
 # ----------------------------------------------------------------------------------------------
 # The graph
 # ----------------------------------------------------------------------------------------------
-def plan_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int],
+def plan_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Optional[Sequence[int]],
                tasks: Optional[Sequence[str]], overrides: Sequence[str], finetune_overrides: Sequence[str],
-               opts: SweepOptions, backbones: Sequence[str] = ()) -> List[Stage]:
-    """Every stage of the grid (backbones x methods x suites x seeds, then every task), checked before
-    anything runs (as `protocol` checks its own). `backbones` empty: the overrides' backbone (default the
-    Dreamer)."""
+               opts: SweepOptions, backbones: Sequence[str] = (), unseen: str = "auto") -> List[Stage]:
+    """Every stage of the grid (backbones x methods x suites x seeds, then every task, and with `unseen` the
+    fine-tunings on the unseen embodiments: protocol.py), checked before anything runs (as `protocol` checks
+    its own). `backbones` empty: the overrides' backbone (default the Dreamer). seeds None: the paper's count
+    for each backbone and suite (protocol.paper_seeds)."""
     keys = ("method", "method.name", "env.suite") + (("backbone",) if backbones else ())
     clash = [w for w in overrides if w.split("=", 1)[0] in keys]
     if clash:
         raise ConfigError(f"sweep takes methods=, suites= (and backbones=) lists; drop {clash}")
     if len(set(backbones)) != len(backbones):
         raise ConfigError("backbones= must not repeat a value")
-    if len(set(methods)) != len(methods) or len(set(suites)) != len(suites) or len(set(seeds)) != len(seeds):
+    if len(set(methods)) != len(methods) or len(set(suites)) != len(suites) or \
+            (seeds is not None and len(set(seeds)) != len(seeds)):
         raise ConfigError("methods=, suites= and seeds= must not repeat a value")
     if opts.cpus_per_run <= 0 or opts.gpus_per_run < 0 or opts.retries < 0:
         raise ConfigError("--cpus-per-run must be > 0, --gpus-per-run and --retries >= 0")
@@ -92,7 +94,7 @@ def plan_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[in
         for method in methods:
             for suite in suites:
                 stages += plan_protocol(list(overrides) + extra + pick + [f"method={method}", f"env.suite={suite}"],
-                                        seeds, tasks, root, list(finetune_overrides) + ft_extra)
+                                        seeds, tasks, root, list(finetune_overrides) + ft_extra, unseen)
     return stages
 
 
@@ -202,12 +204,12 @@ def read_attempts(run_dir: Path) -> List[dict]:
 # ----------------------------------------------------------------------------------------------
 # The driver
 # ----------------------------------------------------------------------------------------------
-def run_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Sequence[int],
+def run_sweep(methods: Sequence[str], suites: Sequence[str], seeds: Optional[Sequence[int]],
               tasks: Optional[Sequence[str]] = None, overrides: Sequence[str] = (),
               finetune_overrides: Sequence[str] = (), opts: SweepOptions = SweepOptions(),
-              backbones: Sequence[str] = ()) -> int:
+              backbones: Sequence[str] = (), unseen: str = "auto") -> int:
     """Returns 0 when every run is done, 1 when some failed or were skipped (the table says why)."""
-    stages = plan_sweep(methods, suites, seeds, tasks, overrides, finetune_overrides, opts, backbones)
+    stages = plan_sweep(methods, suites, seeds, tasks, overrides, finetune_overrides, opts, backbones, unseen)
     if opts.dry_run:
         print(describe(stages, opts))
         return 0

@@ -272,6 +272,53 @@ def test_robosuite_pretrain_finetune_eval(tmp_path, method):
     assert all(r["backbone"] == "drq" and np.isfinite(r["return_mean"]) for r in rows)
 
 
+def test_robosuite_protocol_fine_tunes_on_jaco_and_the_report_keeps_both_columns(tmp_path):
+    """A tiny Robosuite protocol: pre-training (snapshots at the 200-frame budget and the final 210), the
+    fine-tuning on the three arms (evaluated on them and zero-shot on Jaco) and the one on Jaco alone, both
+    from the budget snapshot with the same budget; PEAC's discriminator keeps its 3 arms and trains past
+    Jaco's rows. The report has the fine-tuned and the zero-shot Jaco columns, named apart."""
+    pytest.importorskip("envs.robosuite_env")
+    import pandas as pd
+
+    from dreamer_peac.analysis.report import run_report
+    from dreamer_peac.protocol import run_protocol
+
+    pre_words = ["backbone=drq", "preset=tiny", "method=peac", "env.suite=robosuite_lift", "env.episode_frames=20",
+                 "logger.progress=false", "logger.tensorboard=false", "train.log_every=80", "train.frames=210",
+                 "train.seed_frames=100", "train.random_frames=40", "train.snapshot_frames=[200]"]
+    ft = ["train.frames=120", "train.seed_frames=40", "train.random_frames=0", "train.eval_every=120",
+          "train.eval_episodes=1"]
+    dirs = run_protocol(pre_words, seeds=[0], root=str(tmp_path), finetune_overrides=ft)
+    grid = tmp_path / "drq-peac-robosuite_lift" / "s0"
+    assert [d.name for d in dirs] == ["finetune-lift", "finetune-lift-on-jaco"]
+    assert sorted(p.name for p in (grid / "pretrain" / "snapshots").glob("*.pt")) == ["200.pt", "210.pt"]
+    for d in dirs:
+        log = (d / "run.log").read_text()
+        assert f"fine-tuning from {grid / 'pretrain' / 'snapshots' / '200.pt'} (frame 200)" in log
+        assert "done: 120 frames" in log and "done: 120 frames, 0 updates" not in log
+    rows = {d.name: [json.loads(x) for x in (d / "eval.jsonl").read_text().splitlines()] for d in dirs}
+    assert [(r["embodiment_name"], r["split"]) for r in rows["finetune-lift"] if r["frame"] == 120] == [
+        ("Panda", "train"), ("IIWA", "train"), ("Kinova3", "train"), ("Jaco", "unseen")]
+    # evaluated at frame 0 (train.eval_at_start on DrQ) and at the end, on Jaco only
+    assert [(r["embodiment_name"], r["frame"]) for r in rows["finetune-lift-on-jaco"]] == [("Jaco", 0), ("Jaco", 120)]
+    rows = {k: [r for r in v if r["frame"] == 120] for k, v in rows.items()}
+    metrics = [json.loads(x) for x in (dirs[1] / "metrics.jsonl").read_text().splitlines()]
+    assert any("context_ce" in m for m in metrics)      # the discriminator's loss ran on Jaco's rows alone
+
+    out = tmp_path / "report"
+    summary = run_report(tmp_path, out, reps=20, log=lambda s: None)
+    assert summary["runs_used"] == 1 and summary["transfer_runs_used"] == 1
+    wide = pd.read_csv(out / "tables" / "robosuite_drq.csv", index_col=["method", "variant"]).loc[("peac", "drq/official")]
+    jaco = {r["embodiment_name"]: r["return_mean"] for r in rows["finetune-lift"]}["Jaco"]
+    assert wide["Lift Jaco (zero-shot)"] == pytest.approx(jaco)
+    assert wide["Robosuite Test (Jaco, zero-shot)"] == pytest.approx(jaco)
+    assert wide["Lift Jaco (fine-tuned)"] == pytest.approx(rows["finetune-lift-on-jaco"][0]["return_mean"])
+    assert wide["Robosuite Test (Jaco, fine-tuned)"] == pytest.approx(wide["Lift Jaco (fine-tuned)"])
+    md = (out / "tables" / "robosuite_drq.md").read_text()
+    assert "Robosuite Test (Jaco, fine-tuned) | Robosuite Test (Jaco, zero-shot)" in md
+    assert "the paper's rule" in md and "not the paper's Test column" in md
+
+
 def test_robosuite_world_frame_and_opposed_layout_as_rlvigen():
     """configs/drq/backbone.yaml builds the envs as RL-ViGen's robosuite 1.4 does: OSC deltas in the world
     frame, TwoArmPegInHole's arms facing each other; the defaults stay robosuite 1.5's."""

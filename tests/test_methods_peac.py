@@ -137,3 +137,29 @@ def test_policy_context_recomputed_every_step():
     e2, _, _ = m.policy_inputs(f2, {}, None, "explore")
     assert torch.allclose(e1["context"], m.disc(f1).softmax(-1))
     assert not torch.allclose(e1["context"], e2["context"])
+
+
+def test_unseen_ids_take_no_part_in_the_discriminator_loss():
+    """Fine-tuning on an embodiment unseen in pre-training (id >= N, e.g. Robosuite's Jaco alone): the
+    discriminator keeps its N classes and those rows have no target; the other rows give the plain CE."""
+    from dreamer_peac.methods.peac import trains_on_unseen
+
+    base = ["preset=small", "method=peac", "phase=finetune", "snapshot=x"]
+    assert [trains_on_unseen(load_config(base + [f"env.embodiments={s}"]), N) for s in
+            ("train", "0,2", "unseen", "all", "1,3")] == [False, False, True, True, True]
+    m = method("peac", "env.embodiments=unseen", "snapshot=x", phase="finetune")
+    g = torch.Generator().manual_seed(0)
+    feat = torch.randn(2, 4, F_DIM, generator=g)
+    mixed = torch.tensor([[0, 1, N, N], [2, N, 0, N]])                 # N: an unseen arm
+    losses, metrics = m.wm_losses(dict(feat=feat), dict(embodiment_id=mixed))
+    seen = mixed < N
+    logits = m.disc(feat).float()
+    assert losses["disc"].item() == pytest.approx(torch.nn.functional.cross_entropy(logits[seen], mixed[seen]).item())
+    assert metrics["disc_confusion"].sum().item() == pytest.approx(3.0)   # three classes, each row sums to 1
+    jaco = torch.full((2, 4), N)
+    losses, _ = m.wm_losses(dict(feat=feat), dict(embodiment_id=jaco))   # Jaco alone: nothing to learn
+    losses["disc"].backward()
+    assert losses["disc"].item() == 0.0 and all(p.grad.abs().sum() == 0 for p in m.disc.parameters())
+    traj = dict(feat=torch.randn(3, 2, F_DIM), embodiment_id=torch.tensor([1, N]))
+    rce = m.cross_embodiment_reward(traj)
+    assert rce.shape == (3, 2) and torch.all(rce[:, 1] == 0) and torch.all(rce[:, 0] > 0)

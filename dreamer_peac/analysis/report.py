@@ -11,10 +11,13 @@ This module only ties the parts together; each part is its own module:
                  the training embodiments only), normalised scores, seed-aggregated curves
   layout.py      the paper's row order and groups (skill discovery, exploration, other) and column order
   tables.py      per-task and per-suite tables      aggregates.py  rliable metrics with bootstrap CIs
-  robosuite_table.py  the paper's Robosuite table of the DrQ arms (task x robot arm, Train / Test means)
+  robosuite_table.py  the paper's Robosuite table of the DrQ arms (task x robot arm, Train / Test means;
+                 Jaco fine-tuned (the paper's Test) and Jaco zero-shot in columns of their own)
   figures.py     aggregate and curve figures
 
-A table row is an arm, (method, protocol variant): runs of different variants are never pooled.
+A table row is an arm, (method, protocol variant): runs of different variants are never pooled. Runs
+fine-tuned on unseen embodiments (transfer runs, runs.py; `protocol` unseen=finetune) are kept out of every
+table but the Robosuite one, where they make the fine-tuned Jaco columns.
 
 Two scores per run and split (scores.py):
   last  the mean over the split's embodiments at the run's final complete eval frame (always written)
@@ -29,8 +32,12 @@ Outputs (under OUT; the last scores)
   tables/per_task_long.csv, tables/run_scores.csv
   tables/robosuite_drq.{md,csv}             (DrQ runs on robosuite suites) DrQ arms x (task, robot arm):
                                             mean over seeds of the raw return on that arm at the scored
-                                            frame, then Robosuite Train / Test = mean of the training-arm /
-                                            Jaco cells (the paper's Robosuite tables); robosuite_drq_long.csv
+                                            frame, then Robosuite Train = mean of the training-arm cells,
+                                            Robosuite Test (Jaco, fine-tuned) = mean of the Jaco cells of the
+                                            runs fine-tuned on Jaco alone (the paper's Test), Robosuite Test
+                                            (Jaco, zero-shot) = mean of the Jaco cells of the runs fine-tuned
+                                            on the training arms; robosuite_drq_long.csv (with the rule of
+                                            each cell)
   aggregates.{md,csv}                       median / IQM / mean / optimality gap + 95% stratified
                                             bootstrap CIs (rliable), per split
   figures/aggregate_<split>[_raw_<suite>].png  rliable interval-estimate figure
@@ -56,8 +63,9 @@ import pandas as pd
 from .aggregates import aggregate_frame, aggregate_metrics, aggregates_markdown, score_matrices
 from .experts import DEFAULT_EXPERTS, Experts, load_experts
 from .figures import plot_aggregates, plot_curves
-from .layout import arm_sort_key, display_name, task_label, task_slug, task_sort_key
-from .robosuite_table import embodiment_scores, robosuite_markdown, robosuite_table
+from .layout import arm_backbone, arm_sort_key, display_name, task_label, task_slug, task_sort_key
+from .robosuite_table import (ROBOSUITE_BACKBONE, embodiment_scores, is_robosuite, robosuite_markdown,
+                              robosuite_table, transfer_scores)
 from .runs import SPLITS, ReportError, load_runs
 from .scores import best_scores, curve_frame, final_scores, normalise, score_frame
 from .tables import arm_markdown, per_suite_table, per_task_table
@@ -169,9 +177,13 @@ def write_aggregates(scores: pd.DataFrame, out: Path, reps: int, seed: int, warn
 
 
 def write_robosuite(runs, scores: pd.DataFrame, tables: Path, which: str, warn: List[str],
-                    written: List[str]) -> List[str]:
-    """tables/robosuite_drq.{md,csv} (and _long.csv) where DrQ runs on robosuite suites were scored."""
-    wide, long = robosuite_table(embodiment_scores(runs, scores), warn=warn)
+                    written: List[str], transfer=()) -> List[str]:
+    """tables/robosuite_drq.{md,csv} (and _long.csv) where DrQ runs on robosuite suites were scored.
+    transfer: the runs fine-tuned on an unseen arm, scored here by the same rule (`which`)."""
+    emb = embodiment_scores(runs, scores)
+    if transfer:
+        emb = pd.concat([emb, transfer_scores(transfer, use_best=which == "best", warn=warn)], ignore_index=True)
+    wide, long = robosuite_table(emb, warn=warn)
     if wide.empty:
         return []
     tables.mkdir(parents=True, exist_ok=True)
@@ -183,12 +195,13 @@ def write_robosuite(runs, scores: pd.DataFrame, tables: Path, which: str, warn: 
 
 
 def write_score_set(scores: pd.DataFrame, out: Path, which: str, reps: int, seed: int, warn: List[str],
-                    written: List[str], runs=()) -> Tuple[List[str], Optional[pd.DataFrame]]:
+                    written: List[str], runs=(), transfer=()) -> Tuple[List[str], Optional[pd.DataFrame]]:
     """Tables and aggregates of one score ("final" under OUT, "best" under OUT/best): (Markdown, aggregates).
-    runs: the loaded runs, for the per-embodiment returns of the Robosuite table."""
+    runs: the loaded runs, for the per-embodiment returns of the Robosuite table; transfer: the runs
+    fine-tuned on unseen embodiments (the Robosuite table's fine-tuned Jaco columns)."""
     out.mkdir(parents=True, exist_ok=True)
     md = write_tables(scores, out / "tables", which, written)
-    md += write_robosuite(runs, scores, out / "tables", which, warn, written)
+    md += write_robosuite(runs, scores, out / "tables", which, warn, written, transfer)
     agg = write_aggregates(scores, out, reps, seed, warn, written, which)
     if agg is not None:
         lines = aggregates_markdown(agg)
@@ -216,7 +229,8 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
     """Read every fine-tuning run below runs_dir and write tables, aggregates and curves to out_dir.
 
     use_best: also the best-frame scores (module doc) under out_dir/best/, beside the last ones.
-    Returns a summary dict: runs_found, runs_used, methods, variants, tasks, written (paths), skipped
+    Returns a summary dict: runs_found, runs_used, transfer_runs_used (fine-tuned on Jaco alone, in the
+    Robosuite table only), methods, variants, tasks, written (paths), skipped
     ({path, reason}), skipped_lines ({path, line, reason}), warnings, aggregates (rows as dicts, last
     scores); with use_best also best_rule (text), best_selection and aggregates_best (rows as dicts).
     Never raises for bad runs; raises ReportError for an unusable runs folder or experts file.
@@ -226,13 +240,21 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
     experts = load_experts(experts_path)
     loaded = load_runs(runs_dir, phases)
     warn = list(loaded.warnings)
+    # transfer runs only make the Robosuite table's fine-tuned columns (DrQ arms on robosuite suites)
+    in_table = [is_robosuite(r.suite) and arm_backbone(r.arm) == ROBOSUITE_BACKBONE for r in loaded.transfer]
+    tabled = [r for r, keep in zip(loaded.transfer, in_table) if keep]
+    untabled = [r for r, keep in zip(loaded.transfer, in_table) if not keep]
+    if untabled:
+        warn.append(f"{len(untabled)} run(s) fine-tuned on unseen embodiments are in no table (only the DrQ "
+                    f"Robosuite table has fine-tuned unseen-arm columns), e.g. {untabled[0].path} "
+                    f"(fine-tuned on {untabled[0].finetuned_on})")
     written: List[str] = []
     out.mkdir(parents=True, exist_ok=True)
 
     scores, missing = normalise(final_scores(loaded.runs, warn), experts)
     warn += _expert_warnings(scores, experts, missing)
     summary = dict(runs_dir=str(runs_dir), out_dir=str(out), experts=str(experts.path), use_best=use_best,
-                   runs_found=loaded.found, runs_used=len(loaded.runs),
+                   runs_found=loaded.found, runs_used=len(loaded.runs), transfer_runs_used=len(tabled),
                    methods=sorted(scores["method"].unique().tolist()),
                    variants=sorted(scores["variant"].unique().tolist()),
                    tasks=sorted({task_label(s, t) for s, t in zip(scores["suite"], scores["task"])}),
@@ -241,14 +263,17 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
                    aggregates_best=[])
 
     md: List[str] = [f"# Report: {runs_dir}\n",
-                     f"Runs used: {len(loaded.runs)} of {loaded.found} found. Experts: {experts.path}. "
+                     f"Runs used: {len(loaded.runs)} of {loaded.found} found"
+                     + (f", and {len(tabled)} fine-tuned on an unseen Robosuite arm (Jaco) alone, used in the "
+                        f"Robosuite table's fine-tuned Jaco columns only" if tabled else "") +
+                     f". Experts: {experts.path}. "
                      f"Variant: the run's protocol.variant (config.yaml; 'unknown' where the run predates it), "
                      f"prefixed by its backbone where that is not the Dreamer (e.g. ddpg/official, drq/official).\n",
                      f"Scores: {LAST_RULE}" + (f" {BEST_RULE}" if use_best else
                                                " (`--best` adds the best-frame scores under best/.)") + "\n"]
     if use_best:
         md.append("# Last scores\n")
-    sec, agg = write_score_set(scores, out, "final", reps, seed, warn, written, loaded.runs)
+    sec, agg = write_score_set(scores, out, "final", reps, seed, warn, written, loaded.runs, tabled)
     md += sec
     if agg is not None:
         summary["aggregates"] = agg.to_dict(orient="records")
@@ -259,7 +284,7 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
         _write(out / "best" / "selection.csv", written, frame=selection)
         summary["best_selection"] = selection.to_dict(orient="records")
         md += ["# Best scores\n", BEST_RULE + "\n", "## Selected frames\n\n" + selection_markdown(selection)]
-        sec, agg_best = write_score_set(best, out / "best", "best", reps, seed, warn, written, loaded.runs)
+        sec, agg_best = write_score_set(best, out / "best", "best", reps, seed, warn, written, loaded.runs, tabled)
         md += sec
         if agg_best is not None:
             summary["aggregates_best"] = agg_best.to_dict(orient="records")
@@ -281,7 +306,8 @@ def run_report(runs_dir, out_dir=None, experts_path=None, use_best: bool = False
         log(f"skipped run {s['path']}: {s['reason']}")
     for s in loaded.skipped_lines:
         log(f"skipped line {s['path']}:{s['line']}: {s['reason']}")
-    log(f"report: {len(loaded.runs)} run(s) of {loaded.found} found; wrote {len(written)} file(s) to {out}")
+    log(f"report: {len(loaded.runs)} run(s) of {loaded.found} found"
+        + (f" (and {len(tabled)} fine-tuned on Jaco alone)" if tabled else "") + f"; wrote {len(written)} file(s) to {out}")
     return summary
 
 

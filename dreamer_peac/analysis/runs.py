@@ -12,6 +12,13 @@ config.yaml ``backbone``, else ``dreamer`` (the only one before the key). A meth
 backbone other than the Dreamer carry it in their variant label, ``<backbone>/<variant>`` (e.g.
 ``ddpg/official``): they get their own rows and are never pooled with, or taken for duplicates of, the
 Dreamer's runs. Nothing else in the report depends on the backbone.
+
+The embodiments a run fine-tuned on are config.yaml ``env.embodiments`` (``train`` when absent). A run
+fine-tuned on the suite's training embodiments (all or some) is an ordinary run. A run fine-tuned on
+embodiments unseen in pre-training (``unseen``, e.g. Robosuite's Jaco alone, `protocol` unseen=finetune)
+is a transfer run (``Run.finetuned_on`` names those embodiments): ``load_runs`` keeps it apart
+(``LoadResult.transfer``), so it never joins the tables of the ordinary runs, whose unseen columns are
+zero-shot evaluations; the Robosuite table reads it (robosuite_table.py).
 """
 from __future__ import annotations
 
@@ -52,6 +59,9 @@ class Run:
     phase: str
     records: pd.DataFrame              # frame, embodiment_id, embodiment_name, split, return_mean
     variant: str = UNKNOWN_VARIANT     # protocol.variant of config.yaml; "unknown" where it has none
+    finetuned_on: str = ""             # a transfer run: the names of the embodiments it fine-tuned on, one of
+                                       # them unseen in pre-training ("Jaco"); "" for an ordinary run
+    finetuned_ids: Tuple[int, ...] = ()  # their ids
 
     @property
     def arm(self) -> Tuple[str, str]:
@@ -59,13 +69,14 @@ class Run:
         return (self.method, self.variant)
 
     @property
-    def key(self) -> Tuple[str, str, str, str, int]:
-        return (self.method, self.variant, self.suite, self.task, self.seed)
+    def key(self) -> Tuple[str, str, str, str, int, str]:
+        return (self.method, self.variant, self.suite, self.task, self.seed, self.finetuned_on)
 
 
 @dataclass
 class LoadResult:
     runs: List[Run] = field(default_factory=list)
+    transfer: List[Run] = field(default_factory=list)  # fine-tuned on unseen embodiments (module doc)
     skipped: List[Dict[str, str]] = field(default_factory=list)        # {"path", "reason"}
     skipped_lines: List[Dict[str, object]] = field(default_factory=list)  # {"path", "line", "reason"}
     warnings: List[str] = field(default_factory=list)
@@ -116,7 +127,8 @@ def read_eval_jsonl(path: Path) -> Tuple[List[dict], List[Tuple[int, str]]]:
 
 def read_config(run_dir: Path) -> dict:
     """The identifying keys of a run's config.yaml (plain YAML read; {} if absent or unreadable):
-    method, suite, task, seed, phase, variant and backbone, each only where the file has it."""
+    method, suite, task, seed, phase, variant, backbone and embodiments (the fine-tuning ones), each only
+    where the file has it."""
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         return {}
@@ -128,7 +140,8 @@ def read_config(run_dir: Path) -> dict:
         return {}
     out = {}
     for key, (section, name) in {"method": ("method", "name"), "suite": ("env", "suite"),
-                                 "task": ("env", "task"), "variant": ("protocol", "variant")}.items():
+                                 "task": ("env", "task"), "variant": ("protocol", "variant"),
+                                 "embodiments": ("env", "embodiments")}.items():
         sub = data.get(section)
         if isinstance(sub, dict) and sub.get(name) is not None:
             out[key] = str(sub[name])
@@ -144,6 +157,33 @@ def read_config(run_dir: Path) -> dict:
 def variant_label(variant: str, backbone: str) -> str:
     """The arm's variant label: the protocol variant, prefixed by the backbone unless it is the Dreamer."""
     return variant if backbone == DEFAULT_BACKBONE else f"{backbone}/{variant}"
+
+
+def finetuning_embodiments(suite: str, selection: Optional[str], records: pd.DataFrame) -> Tuple[str, Tuple[int, ...]]:
+    """(names joined by "+", ids) of the embodiments a run fine-tuned on (config.yaml env.embodiments) when
+    one of them is unseen in pre-training; ("", ()) for a run on the training embodiments, all or some.
+    The suite registry says which ids are unseen; for a suite it does not know, `unseen` means the ids
+    the records mark unseen."""
+    sel = "train" if selection is None else str(selection).strip().lower()
+    if sel == "train":
+        return "", ()
+    import envs.registry as registry
+
+    spec = registry.SUITES.get(suite)
+    if spec is not None:
+        try:
+            ids = spec.resolve_ids(sel)
+        except ValueError:
+            return "", ()
+        if all(i < spec.num_train for i in ids):
+            return "", ()
+        return "+".join(spec.embodiment(i).name for i in ids), tuple(ids)
+    if sel != "unseen":
+        return "", ()
+    unseen = records[records["split"] == "unseen"].drop_duplicates("embodiment_id").sort_values("embodiment_id")
+    if unseen.empty:
+        return "", ()
+    return "+".join(unseen["embodiment_name"].astype(str)), tuple(int(i) for i in unseen["embodiment_id"])
 
 
 def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
@@ -199,9 +239,11 @@ def load_run(run_dir: Path, lines_log: Optional[List[Dict[str, object]]] = None,
     df = df.drop_duplicates(subset=["frame", "embodiment_id"], keep="last").reset_index(drop=True)
     if len(df) < n:
         warn.append(f"{run_dir}: {n - len(df)} repeated (frame, embodiment) record(s); kept the last of each")
+    on, on_ids = finetuning_embodiments(ident["suite"], cfg.get("embodiments"), df)
     return Run(path=run_dir, method=ident["method"], suite=ident["suite"], task=ident["task"], seed=seed,
                phase=ident.get("phase", "finetune"), records=df,
-               variant=variant_label(cfg.get("variant", UNKNOWN_VARIANT), ident.get("backbone", DEFAULT_BACKBONE)))
+               variant=variant_label(cfg.get("variant", UNKNOWN_VARIANT), ident.get("backbone", DEFAULT_BACKBONE)),
+               finetuned_on=on, finetuned_ids=on_ids)
 
 
 def find_run_dirs(runs_dir: Path) -> List[Path]:
@@ -251,10 +293,11 @@ def load_runs(runs_dir: Path, phases: Sequence[str] = ("finetune",)) -> LoadResu
                                                          f"{list(phases)} (use --phases to include it)"})
             continue
         if run.key in seen:
+            what = "suite, task and seed" + (", fine-tuned on the same embodiments" if run.finetuned_on else "")
             res.skipped.append({"path": str(d), "reason": f"duplicate of {seen[run.key]} (same method, variant, "
-                                                         f"suite, task and seed {run.key})"})
+                                                         f"{what} {run.key})"})
             continue
         seen[run.key] = d
-        res.runs.append(run)
-    res.warnings += variant_warnings(res.runs)
+        (res.transfer if run.finetuned_on else res.runs).append(run)
+    res.warnings += variant_warnings(res.runs + res.transfer)
     return res

@@ -22,7 +22,7 @@ the same R_CE comes from a history model instead of the world model's feature:
 from __future__ import annotations
 
 import math
-from typing import Dict
+from typing import Dict, Optional
 
 import torch
 import torch.nn.functional as F
@@ -46,12 +46,39 @@ def r_ce(logits: Tensor, embodiment_id: Tensor, constant: bool = False) -> Tenso
     return out - math.log(n) if constant else out
 
 
-def confusion(logits: Tensor, labels: Tensor, n: int) -> Tensor:
-    """Row-normalised confusion matrix (N, N): row = true id, column = predicted id (no host sync)."""
+def confusion(logits: Tensor, labels: Tensor, n: int, weight: Optional[Tensor] = None) -> Tensor:
+    """Row-normalised confusion matrix (N, N): row = true id, column = predicted id (no host sync).
+    weight (same shape as labels): a row's count (0 leaves it out), default 1."""
     pred = logits.argmax(-1).flatten()
+    ones = torch.ones_like(pred, dtype=torch.float32) if weight is None else weight.flatten().float()
     counts = torch.zeros(n * n, device=logits.device).index_add_(
-        0, labels.flatten().long() * n + pred, torch.ones_like(pred, dtype=torch.float32)).view(n, n)
+        0, labels.flatten().long() * n + pred, ones).view(n, n)
     return counts / counts.sum(1, keepdim=True).clamp(min=1)
+
+
+def trains_on_unseen(cfg, n: int) -> bool:
+    """True when the run collects data on embodiment ids the discriminator has no class for: ids >= n, the
+    suite's unseen embodiments (fine-tuning a snapshot on them, e.g. Robosuite's Jaco: env.embodiments=unseen).
+    The discriminator keeps the pre-training's N classes, so its snapshot loads; such rows have no target."""
+    sel = str(cfg.env.embodiments).strip().lower()
+    if sel in ("unseen", "all"):
+        return True
+    try:
+        return any(int(x) >= n for x in sel.split(",") if x.strip())
+    except ValueError:   # "train"
+        return False
+
+
+def seen_embodiment_ce(logits: Tensor, labels: Tensor, n: int):
+    """CE and accuracy over the rows whose true id has a class (id < n); the rows of other ids take no part
+    (0 when no row has one). logits (M,N), labels (M,) -> (ce, acc, labels clamped to a class (M,), weight (M,):
+    1 for a row that counts, 0 for one that does not)."""
+    weight = (labels < n).float()
+    safe = labels.clamp(max=n - 1)
+    count = weight.sum().clamp(min=1)
+    ce = (F.cross_entropy(logits.float(), safe, reduction="none") * weight).sum() / count
+    acc = ((logits.argmax(-1) == safe).float() * weight).sum() / count
+    return ce, acc, safe, weight
 
 
 class ContextMixin(Method):
@@ -73,6 +100,12 @@ class ContextMixin(Method):
         losses, metrics = super().wm_losses(post, batch)
         logits = self.disc(post["feat"]).float()                        # (B,T,N)
         labels = batch["embodiment_id"].long()                           # (B,T)
+        if trains_on_unseen(self.cfg, self.num_embodiments):             # rows of unseen ids: no target
+            ce, acc, safe, w = seen_embodiment_ce(logits.flatten(0, 1), labels.flatten(), self.num_embodiments)
+            losses["disc"] = self.cfg.method.disc_scale * ce
+            metrics.update(disc_ce=ce.detach(), disc_acc=acc.detach(),
+                           disc_confusion=confusion(logits.detach(), safe, self.num_embodiments, w))
+            return losses, metrics
         ce = F.cross_entropy(logits.flatten(0, 1), labels.flatten())
         losses["disc"] = self.cfg.method.disc_scale * ce
         metrics["disc_ce"] = ce.detach()
@@ -100,7 +133,11 @@ class ContextMixin(Method):
     def cross_embodiment_reward(self, traj) -> Tensor:
         """R_CE of each imagined state (H+1, N), e = the start state's true id."""
         logits = self.disc(traj["feat"])                                # (H+1, N, n)
-        return r_ce(logits, traj["embodiment_id"][None], self.cfg.method.r_ce_constant)
+        e = traj["embodiment_id"]
+        if trains_on_unseen(self.cfg, self.num_embodiments):             # an unseen id: reward 0
+            n = self.num_embodiments
+            return r_ce(logits, e.clamp(max=n - 1)[None], self.cfg.method.r_ce_constant) * (e < n).float()[None]
+        return r_ce(logits, e[None], self.cfg.method.r_ce_constant)
 
 
 class PEAC(ContextMixin):
@@ -162,6 +199,12 @@ class PEACState(StateMethod):
     def losses(self, batch):
         logits = self.context(batch["his_obs"], batch["his_action"]).float()      # (B,N)
         labels = batch["embodiment_id"].long()                                     # (B,)
+        if trains_on_unseen(self.cfg, self.num_embodiments):   # rows of unseen ids: no target, reward 0
+            ce, acc, safe, w = seen_embodiment_ce(logits, labels, self.num_embodiments)
+            reward = self.cfg.method.beta * r_ce(logits.detach(), safe, self.cfg.method.r_ce_constant) * w
+            metrics = dict(context_ce=ce.detach(), context_acc=acc.detach(), r_ce=reward.mean(),
+                           context_confusion=confusion(logits.detach(), safe, self.num_embodiments, w))
+            return {"context": ce}, metrics, reward
         ce = F.cross_entropy(logits, labels)
         # the reward of the same forward pass, before the step: -log q(e | h) (+ log p(e) if r_ce_constant)
         reward = self.cfg.method.beta * r_ce(logits.detach(), labels, self.cfg.method.r_ce_constant)

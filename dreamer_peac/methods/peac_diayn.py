@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from .diayn import DIAYN
-from .peac import confusion, r_ce
+from .peac import confusion, r_ce, seen_embodiment_ce, trains_on_unseen
 
 Tensor = torch.Tensor
 
@@ -45,6 +45,10 @@ class PEACDIAYN(DIAYN):
 
     def embodiment_loss(self, emb_logits, batch):
         labels = batch["embodiment_id"].long()                               # (B,T)
+        if trains_on_unseen(self.cfg, self.num_embodiments):                 # rows of unseen ids: no target
+            ce, acc, safe, w = seen_embodiment_ce(emb_logits.flatten(0, 1), labels.flatten(), self.num_embodiments)
+            return ce, {"emb_ce": ce.detach(), "emb_acc": acc.detach(),
+                        "emb_confusion": confusion(emb_logits.detach(), safe, self.num_embodiments, w)}
         ce = F.cross_entropy(emb_logits.flatten(0, 1), labels.flatten())
         metrics = {"emb_ce": ce.detach(),
                    "emb_acc": (emb_logits.argmax(-1) == labels).float().mean().detach(),
@@ -52,7 +56,11 @@ class PEACDIAYN(DIAYN):
         return ce, metrics
 
     def extra_reward(self, emb_logits, traj):
-        rce = r_ce(emb_logits, traj["embodiment_id"][None], self.cfg.method.r_ce_constant)   # (H+1,N)
+        e, n = traj["embodiment_id"], self.num_embodiments
+        if trains_on_unseen(self.cfg, n):                                    # an unseen id: R_CE 0
+            rce = r_ce(emb_logits, e.clamp(max=n - 1)[None], self.cfg.method.r_ce_constant) * (e < n).float()[None]
+        else:
+            rce = r_ce(emb_logits, e[None], self.cfg.method.r_ce_constant)   # (H+1,N)
         metrics = {"r_ce": rce.detach().mean()}
         if not self.use_r_ce:
             return None, metrics
@@ -130,9 +138,13 @@ class DIAYNContextState(SkillState):
     def losses(self, batch):
         c, logits = self.task_model(batch["obs"], batch["his_obs"], batch["his_action"])
         e, z = batch["embodiment_id"].long(), batch[self.meta_key].argmax(-1)
-        context_ce, skill_ce = F.cross_entropy(c.float(), e), F.cross_entropy(logits.float(), z)
+        if trains_on_unseen(self.cfg, self.num_embodiments):   # rows of unseen ids: no context target
+            context_ce, context_acc, _, _ = seen_embodiment_ce(c, e, self.num_embodiments)
+        else:
+            context_ce, context_acc = F.cross_entropy(c.float(), e), (c.argmax(-1) == e).float().mean()
+        skill_ce = F.cross_entropy(logits.float(), z)
         metrics = dict(context_ce=context_ce.detach(), skill_ce=skill_ce.detach(),
-                       context_acc=(c.argmax(-1) == e).float().mean().detach(),
+                       context_acc=context_acc.detach(),
                        skill_acc=(logits.argmax(-1) == z).float().mean().detach())
         return {"task": context_ce + skill_ce}, metrics, None
 

@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from .lbs import LBS, LBSState
-from .peac import ContextGRU, ContextMixin, confusion
+from .peac import ContextGRU, ContextMixin, confusion, seen_embodiment_ce, trains_on_unseen
 
 
 class PEACLBS(ContextMixin, LBS):
@@ -103,14 +103,18 @@ class LBSContextState(LBSState):
             return
         logits = self.context(batch["his_obs"], batch["his_action"]).float()              # (B,N)
         labels = batch["embodiment_id"].long()
-        ce = F.cross_entropy(logits, labels)
+        weight = None
+        if trains_on_unseen(self.cfg, self.num_embodiments):   # rows of unseen ids have no target
+            ce, acc, labels, weight = seen_embodiment_ce(logits, labels, self.num_embodiments)
+        else:
+            ce = F.cross_entropy(logits, labels)
+            acc = (logits.argmax(-1) == labels).float().mean()
         opt = agent.optims["method/context"]
         opt.zero_grad(set_to_none=True)
         ce.backward()
         opt.step()
-        self._step_metrics = dict(context_loss=ce.detach(),
-                                  context_acc=(logits.argmax(-1) == labels).float().mean().detach(),
-                                  context_confusion=confusion(logits.detach(), labels, self.num_embodiments))
+        self._step_metrics = dict(context_loss=ce.detach(), context_acc=acc.detach(),
+                                  context_confusion=confusion(logits.detach(), labels, self.num_embodiments, weight))
 
     def losses(self, batch):
         losses, metrics, _ = super().losses(batch)
