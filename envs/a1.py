@@ -214,6 +214,57 @@ def pd_torques(targets: np.ndarray, q: np.ndarray, qd: np.ndarray,
     return tau if working is None else tau * working
 
 
+class LegKinematics:
+    """Forward kinematics of the trunk, the 4 thighs and the 4 calves for N robots at once (numpy),
+    from the compiled model's body offsets and joint axes (a chain trunk -> hip (x axis) -> thigh
+    (y) -> calf (y) per leg, every body frame unrotated at q = 0; checked against mj_kinematics in
+    the tests)."""
+
+    def __init__(self, model):
+        mujoco = _mujoco()
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_{p}")
+               for leg in LEGS for p in ("hip", "upper", "lower")]
+        if not np.allclose(model.body_quat[ids], [1, 0, 0, 0]):
+            raise ValueError("LegKinematics expects unrotated leg body frames")
+        self.offsets = model.body_pos[ids].reshape(4, 3, 3)          # (leg, hip/thigh/calf, xyz)
+        axes = model.jnt_axis[model.body_jntadr[ids]].reshape(4, 3, 3)
+        if not (np.allclose(axes[:, 0], [1, 0, 0]) and np.allclose(axes[:, 1:], [0, 1, 0])):
+            raise ValueError("LegKinematics expects hip axes x and thigh / calf axes y")
+
+    @staticmethod
+    def quat_to_mat(quat: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) rotations of (N, 4) unit quaternions (w, x, y, z)."""
+        w, x, y, z = (quat[:, i] for i in range(4))
+        return np.stack([
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
+
+    def frames(self, qpos: np.ndarray):
+        """(positions, rotations) of the trunk (N, 3) / (N, 3, 3), thighs and calves (N, 4, 3) /
+        (N, 4, 3, 3), from qpos (N, 19)."""
+        pos, rot = qpos[:, :3], self.quat_to_mat(qpos[:, 3:7])
+        q = qpos[:, 7:19].reshape(-1, 4, 3)
+        c, s = np.cos(q), np.sin(q)
+        one, zero = np.ones_like(c[..., 0]), np.zeros_like(c[..., 0])
+
+        def rx(i):
+            return np.stack([one, zero, zero, zero, c[..., i], -s[..., i], zero, s[..., i], c[..., i]],
+                            axis=-1).reshape(*c.shape[:2], 3, 3)
+
+        def ry(i):
+            return np.stack([c[..., i], zero, s[..., i], zero, one, zero, -s[..., i], zero, c[..., i]],
+                            axis=-1).reshape(*c.shape[:2], 3, 3)
+
+        r_hip = rot[:, None] @ rx(0)
+        p_hip = pos[:, None] + np.einsum("nij,lj->nli", rot, self.offsets[:, 0])
+        r_thigh = r_hip @ ry(1)
+        p_thigh = p_hip + np.einsum("nlij,lj->nli", r_hip, self.offsets[:, 1])
+        r_calf = r_thigh @ ry(2)
+        p_calf = p_thigh + np.einsum("nlij,lj->nli", r_thigh, self.offsets[:, 2])
+        return (pos, rot), (p_thigh, r_thigh), (p_calf, r_calf)
+
+
 def _add_robot(spec, failed_joint: Optional[int], meshes: bool) -> float:
     """The robot part of :func:`build_spec` (module doc); returns the trunk's home height."""
     mujoco = _mujoco()
@@ -256,12 +307,13 @@ def _add_robot(spec, failed_joint: Optional[int], meshes: bool) -> float:
 
 def build_spec(failed_joint: Optional[int], floor_z: float = 0.0, meshes: bool = False,
                image_size: int = 64, scene: str = "boxes", hfield_samples: int = 81,
-               hfield_scale: float = 0.025):
+               hfield_scale: float = 0.025, hfield_top: float = 2.0):
     """The MjSpec of the scene (module doc); ``failed_joint``: index in JOINT_NAMES, or None.
 
     ``scene="boxes"``: this env's floor and obstacle boxes. ``scene="track"``: the batched env's
     (:mod:`envs.a1_batch`): a height field ``terrain`` of ``hfield_samples`` x ``hfield_samples``
-    samples ``hfield_scale`` m apart (a window of the barrier tracks, moved with the robot) and
+    samples ``hfield_scale`` m apart and ``hfield_top`` m of height range (a window of the barrier
+    tracks, moved with the robot) and
     NUM_CRAWL_BARS boxes ``bar<i>`` that collide with nothing (the reference's virtual crawl bars)."""
     mujoco = _mujoco()
     if failed_joint is not None and not 0 <= int(failed_joint) < NUM_JOINTS:
@@ -316,7 +368,7 @@ def build_spec(failed_joint: Optional[int], floor_z: float = 0.0, meshes: bool =
     else:
         n = check_int("hfield_samples", hfield_samples, 3)
         half = (n - 1) * float(hfield_scale) / 2
-        hf = spec.add_hfield(name="terrain", nrow=n, ncol=n, size=[half, half, 1.0, 0.5])
+        hf = spec.add_hfield(name="terrain", nrow=n, ncol=n, size=[half, half, float(hfield_top), 0.5])
         hf.userdata = [0.0] * (n * n)
         world.add_geom(name="terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain",
                        material="grid", contype=0, conaffinity=1)
