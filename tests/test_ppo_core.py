@@ -290,6 +290,19 @@ def test_checks_refuse_bad_settings():
         PPO(ActorCritic(3, 2), replace(TINY, num_envs=5, steps_per_env=3))
 
 
+def test_update_needs_a_full_rollout_with_returns():
+    ppo = PPO(ActorCritic.from_config(TINY, 5, 3), TINY)
+    with pytest.raises(RuntimeError, match="compute_returns"):
+        ppo.update()
+    last = rollout(ppo, 0, 5)
+    with pytest.raises(RuntimeError, match="compute_returns"):
+        ppo.update()                      # full, but no returns yet
+    ppo.compute_returns(last)
+    ppo.update()
+    with pytest.raises(RuntimeError, match="compute_returns"):
+        ppo.update()                      # the rollout was used: cleared
+
+
 def test_paper_defaults():
     c = PPOConfig()
     assert (c.clip, c.lam, c.lr, c.gamma, c.min_std, c.num_envs, c.steps_per_env, c.epochs, c.mini_batches) == \

@@ -21,7 +21,7 @@ Adding a backbone: a folder backbones/<name>/ (agent.py fulfilling contract.Agen
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 DEFAULT = "dreamer"     # a config's backbone when none is given; its runs' names carry no backbone prefix
@@ -44,6 +44,8 @@ class Backbone:
     reduced_precision  whether train.precision may be bf16 / fp16
     check_config  cfg -> None, or the message of the first of its own settings that is out of range
     summary       one line for `--list-methods` and docs
+    paper_seeds   {suite name or suite kind: (seed count, where the paper says it)}: the tables of the paper
+                  this backbone reproduces, and so the default of a protocol grid's `seeds=` there
     """
 
     name: str
@@ -55,6 +57,7 @@ class Backbone:
     reduced_precision: bool = False
     check_config: Optional[Callable[[Any], Optional[str]]] = None
     summary: str = ""
+    paper_seeds: Mapping[str, Tuple[int, str]] = field(default_factory=dict)
 
 
 _ROWS: Dict[str, Backbone] = {}
@@ -135,6 +138,16 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def paper_seeds(backbone: str, suite) -> Tuple[List[int], str]:
+    """(seeds, why): the default of `seeds=` for a protocol grid of `backbone` on `suite` (an
+    envs.registry.SuiteSpec): the seed count of the paper's table for that pair, else one seed."""
+    table = get(backbone).paper_seeds
+    hit = table.get(suite.name) or table.get(suite.kind)
+    if hit:
+        return list(range(hit[0])), hit[1]
+    return [0], f"the paper has no table of backbone={backbone} on {suite.name}: one seed"
+
+
 def make_agent(cfg, obs_spec, act_dim: int, num_embodiments: int, device):
     check_method(cfg.backbone, cfg.method.name)
     return get(cfg.backbone).agent(cfg, obs_spec, act_dim, num_embodiments, device)
@@ -207,10 +220,21 @@ def _drq_checks(cfg):
     return check_config(cfg)
 
 
+# The seed counts of the paper's tables (peac-neurips2024.tex). State-based DMC: 10 ("repeated 10 random
+# seeds", Sec. 5; "mean of 10 seeds" in its tables; the official DMC_state/train_finetune.sh:23 loops
+# `seq 0 9`). Image-based DMC: 3 (the aggregate figure's 36 runs = 3 settings x 4 tasks x 3 seeds, "mean of
+# 3 seeds" in its tables; DMC_image/train_finetune.sh:23 loops `seq 0 2`). Robosuite: the compiled text
+# gives none; the source's commented-out caption of its table says "mean of 3 seeds".
+_PAPER_DMC = ("walker_mass", "quadruped_mass", "quadruped_damping")
+
 register(Backbone("dreamer", agent=_dreamer_agent, methods=_dreamer_methods, obs=("pixels", "state"),
                   config_dir="", compiles=True, reduced_precision=True,
-                  summary="DreamerV2: a world model, and an actor-critic that learns in its imagination"))
+                  summary="DreamerV2: a world model, and an actor-critic that learns in its imagination",
+                  paper_seeds={s: (3, "the paper's image-based DMC tables use 3 seeds") for s in _PAPER_DMC}))
 register(Backbone("ddpg", agent=_ddpg_agent, methods=_ddpg_methods, obs=("state",), config_dir="ddpg", check_config=_ddpg_checks,
-                  summary="state-based DDPG of the official code (the paper's state DMC tables)"))
+                  summary="state-based DDPG of the official code (the paper's state DMC tables)",
+                  paper_seeds={s: (10, "the paper's state-based DMC tables use 10 seeds") for s in _PAPER_DMC}))
 register(Backbone("drq", agent=_drq_agent, methods=_drq_methods, obs=("pixels",), config_dir="drq", check_config=_drq_checks,
-                  summary="DrQ from stacked pixels, a SAC with random shifts (the paper's Robosuite backbone)"))
+                  summary="DrQ from stacked pixels, a SAC with random shifts (the paper's Robosuite backbone)",
+                  paper_seeds={"robosuite": (3, "the paper's Robosuite table: 3 seeds (its commented-out caption; "
+                                                "the compiled text gives no count)")}))

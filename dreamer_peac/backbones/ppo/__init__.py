@@ -11,4 +11,20 @@
                   is written here rather than taken from rsl-rl-lib (its docstring)
 
 benchmarks/parity_ppo.py checks one update against the fork's rsl_rl/algorithms/ppo.py.
+
+Differences from the fork (github:ZiwenZhuang/parkour at 96317ac), each with its reason:
+- the policy is the Markovian MLP ActorCritic; the fork's A1 tasks run ActorCriticRecurrent (a GRU-256 in
+  actor and critic, a1_field_config.py:276-281): the paper says PEAC's PPO policy is Markovian;
+- lr 1e-4 fixed by default (the paper's table); the fork's 1e-3 with the adaptive-KL rule is
+  ppo.lr=1e-3 ppo.schedule=adaptive;
+- min std 0.2 for every task (the paper's table); the fork's run task uses 1e-12 (a1_field_config.py:274);
+- the mini-batch permutation and the action noise come from this core's own torch.Generators (the fork
+  draws them from the global RNG), so a run is reproducible and resumable; on CPU with equal seeds the
+  permutation is the fork's;
+- the Gaussian is built with validate_args=False; the fork means to turn validation off too
+  (`Normal.set_default_validate_args = False`, actor_critic.py:91) but that line only shadows the method,
+  so its Normal still checks its arguments: the numbers are the same, only a bad std raises there;
+- a non-finite loss raises NonFiniteLossError (contract.py) instead of stepping on;
+- options the fork has not: ppo.timeout_bootstrap=successor (bootstrap V of the truncated successor
+  where the env returns it), and the method hook (hook.py) with the (s, a) history before each step.
 """

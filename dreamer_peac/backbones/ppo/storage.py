@@ -59,6 +59,7 @@ class RolloutStorage:
         self.prev_obs, self.prev_actions = z(H, N, S), z(H, N, A)
         self.prev_dones = torch.ones(H, N, dtype=torch.bool, device=self.device)
         self.step = 0
+        self.returns_ready = False
 
     # ------------------------------------------------------------------ filling
     def add(self, obs: Tensor, actions: Tensor, rewards: Tensor, dones: Tensor, values: Tensor,
@@ -72,6 +73,7 @@ class RolloutStorage:
         if self.step >= self.steps:
             raise RuntimeError(f"rollout overflow: {self.steps} steps already recorded (call clear())")
         t = self.step
+        self.returns_ready = False
         self.obs[t].copy_(obs)
         self.actions[t].copy_(actions)
         self.rewards[t].copy_(rewards.reshape(-1))
@@ -103,6 +105,7 @@ class RolloutStorage:
 
     def clear(self) -> None:
         """Start the next rollout; the last H steps stay as the history of its first steps."""
+        self.returns_ready = False
         H = self.history_len
         if H and self.step:
             k = min(H, self.step)
@@ -148,12 +151,15 @@ class RolloutStorage:
             self.returns[t] = advantage + self.values[t]
         adv = self.returns - self.values
         self.advantages = (adv - adv.mean()) / (adv.std() + 1e-8)
+        self.returns_ready = True
 
     # ------------------------------------------------------------------ mini-batches
     def mini_batches(self, num_mini_batches: int, epochs: int, perm: Tensor) -> Iterator[Dict[str, Tensor]]:
         """`epochs` passes over the rollout, each cut by the one permutation `perm` of the T*N samples into
         num_mini_batches slices: dicts of obs (M,S), actions (M,A), values, returns, advantages, log_probs
         (M,), mu, sigma (M,A); M = T*N // num_mini_batches."""
+        if not (self.full and self.returns_ready):
+            raise RuntimeError("mini-batches need a full rollout with its returns computed (compute_returns)")
         n = self.steps * self.num_envs
         if n % num_mini_batches:
             raise ValueError(f"{n} samples do not divide into {num_mini_batches} equal mini-batches")
