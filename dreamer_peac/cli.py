@@ -224,6 +224,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print("\n".join(describe_methods()))
         return 0
     args = build_parser().parse_args(argv)
+    apply_allocator(getattr(args, "overrides", None) or [])
     handlers = {"train": lambda: cmd_run("train", args), "pretrain": lambda: cmd_run("pretrain", args),
                 "finetune": lambda: cmd_run("finetune", args), "protocol": lambda: cmd_protocol(args),
                 "sweep": lambda: cmd_sweep(args),
@@ -235,6 +236,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         with trusting_files():   # in the environment, so the runs and workers this command starts inherit it
             return _guard(handlers[args.command])
     return _guard(handlers[args.command])
+
+
+def apply_allocator(words: Sequence[str]) -> None:
+    """train.allocator (tuned unless a word says train.allocator=system) for this process, right after
+    parsing; the trainer applies the run's own value again and writes the line to run.log."""
+    from . import allocator
+
+    mode = allocator.mode_from_words(words)
+    if mode in allocator.CHOICES:   # a bad value is the config check's one-line error
+        allocator.apply(mode)
 
 
 def _guard(fn) -> int:

@@ -23,6 +23,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from .backbones import registry
+from .backbones.ppo.config import PPOConfig
 
 def _config_dir() -> Path:
     """The YAML presets: `dreamer_peac/configs/` in an installed wheel (setup.py maps the repository's
@@ -251,6 +252,9 @@ class TrainConfig:
     precision: str = "auto"          # auto | fp32 | bf16 | fp16   (auto: bf16 on cuda if supported)
     compile: bool = False
     threads: int = 0                 # torch CPU threads; 0 keeps torch's default
+    allocator: str = "tuned"         # tuned | system: glibc malloc keeps freed memory (mallopt M_MMAP_MAX=0,
+                                     # M_TRIM_THRESHOLD, M_TOP_PAD=1G) instead of unmapping it, so an update
+                                     # does not page-fault its activations in anew (dreamer_peac/allocator.py)
     async_collect: bool = False      # the vector-env workers step and render while the learner updates
                                      # (needs env.parallel=true); same update/frame ratio (dreamer_peac/driver.py)
 
@@ -335,6 +339,7 @@ class Config:
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     drq: DrQConfig = field(default_factory=DrQConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
 
 
 # Keys that change the shape of a model or the meaning of the stored data. On resume they may not
@@ -347,6 +352,8 @@ SHAPE_KEYS = (
     "env.suite", "env.image_size", "env.obs_state", "env.osc_frame", "env.two_arm_layout", "phase", "backbone",
     "ddpg.hidden", "ddpg.history", "ddpg.context_hidden", "ddpg.nstep", "drq.feature_dim", "drq.frame_stack", "drq.conv_channels",
     "drq.actor_layers", "drq.critic_layers",
+    "ppo.num_envs", "ppo.actor_hidden", "ppo.critic_hidden", "ppo.obs", "ppo.method_hidden", "ppo.peac_history",
+    "ppo.peac_hidden", "ppo.steps_per_env", "ppo.terrain_levels", "ppo.terrain_tracks",
 )
 
 
@@ -438,6 +445,7 @@ def validate(cfg: Config) -> None:
         "train.device": ("auto", "cpu", "cuda"),
         "train.precision": ("auto", "fp32", "bf16", "fp16"),
         "train.seed_actions": ("auto", "random", "policy"),
+        "train.allocator": ("tuned", "system"),
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
         "model.decoder.out_act": ("elu", "linear"),
         "method.diayn_finetune": ("auto", "regress", "meta"),

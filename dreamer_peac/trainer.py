@@ -179,6 +179,7 @@ class Run:
         import envs
         from envs.rendering import ensure_backend
 
+        from . import allocator
         from .backbones.registry import make_agent
         from .checkpoint import Checkpointer, load_snapshot
         from .replay import Replay
@@ -192,6 +193,7 @@ class Run:
         self.train_ids = suite.resolve_ids(cfg.env.embodiments)
         self.eval_ids = suite.resolve_ids(cfg.env.eval_embodiments)
         say(f"render backend: MUJOCO_GL={ensure_backend()}")
+        say(allocator.apply(cfg.train.allocator))
         self.device = resolve_device(cfg)
         if cfg.train.threads > 0:
             torch.set_num_threads(cfg.train.threads)
