@@ -34,7 +34,7 @@ robot_config (17: friction, trunk CoM xyz, trunk mass, 12 motor strengths), enga
 to the next obstacle along x, its one-hot kind of 5, its 2 parameters), sidewall_distance (2).
 
 Reward (``reward="reference"``, default): the task's terms x scale x dt, total clipped at >= 0 (96317ac's
-only_positive_rewards), :func:`envs.a1_tasks.reward_terms`; ``reward="shaped"``: the gymnasium env's
+only_positive_rewards), :func:`envs.a1_tasks.reference_terms`; ``reward="shaped"``: the gymnasium env's
 reward (:func:`envs.a1_tasks.shaped_reward`, y from the track's centre line); ``reward_free=True``:
 0 (pre-training; the terms are still computed for the curriculum and the logs), on the run task's
 track unless ``terrain`` says otherwise.
@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import copy
 import os
+import time
 from typing import Dict, Optional, Sequence
 
 import numpy as np
@@ -222,6 +223,7 @@ class A1BatchEnv:
         self.episode_return = np.zeros(n)
         self.total_steps = 0
         self.episodes = 0
+        self.physics_seconds = 0.0                        # wall time inside mujoco.rollout
         self._init_done = False
         self._ready = False
 
@@ -388,8 +390,10 @@ class A1BatchEnv:
         targets = A.HOME + A.torque_clipped_targets(A.ACTION_SCALE * a, q0 - A.HOME, qd0,
                                                     self.motor_strength)
         self._control[:] = targets[:, None, :]
+        t0 = time.perf_counter()
         self._pool.rollout(self.models, self._datas, prev, self._control, nstep=A.SUBSTEPS,
                            state=self._out_state, sensordata=self._out_sens, skip_checks=True)
+        self.physics_seconds += time.perf_counter() - t0
         out = self._out_state
         new = out[:, -1].copy()
         # a rollout that hit a MuJoCo warning stops advancing: such an env ends its episode
@@ -432,7 +436,7 @@ class A1BatchEnv:
         reasons["unstable"] = unstable
         terminated = np.logical_or.reduce(list(reasons.values()))
         time_out = (self.episode_length >= self.episode_steps) & ~terminated
-        terms = T.reward_terms(self.commands, b["w_body"], b["v_world"], tau,
+        terms = T.reference_terms(self.commands, b["w_body"], b["v_world"], tau,
                                out[:, :, self._qv][..., 6:], out[:, :, self._qp][..., 7:],
                                self.soft_limits, A.TORQUE_LIMIT, pen_d, pen_v)
         total, scaled = T.total_reward(task, terms, self.dt)

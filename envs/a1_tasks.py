@@ -705,7 +705,7 @@ def soft_dof_limits(lower: np.ndarray, upper: np.ndarray, soft: float) -> Tuple[
     return mid - half, mid + half
 
 
-def reward_terms(command: np.ndarray, ang_vel_body: np.ndarray, lin_vel_world: np.ndarray,
+def reference_terms(command: np.ndarray, ang_vel_body: np.ndarray, lin_vel_world: np.ndarray,
                  torques: np.ndarray, dof_vel: np.ndarray, dof_pos: np.ndarray,
                  soft_limits: Tuple[np.ndarray, np.ndarray], torque_limit: float,
                  pen_depth: Optional[np.ndarray] = None, pen_volume: Optional[np.ndarray] = None

@@ -114,7 +114,7 @@ def _terms(**kw):
                 torques=np.zeros((n, 4, 12)), dof_vel=np.zeros((n, 4, 12)), dof_pos=np.zeros((n, 4, 12)),
                 soft_limits=(np.full(12, -1.0), np.full(12, 1.0)), torque_limit=25.0)
     base.update(kw)
-    return T.reward_terms(**base)
+    return T.reference_terms(**base)
 
 
 def test_reward_tracking_ang_vel():
