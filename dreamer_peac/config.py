@@ -226,21 +226,32 @@ class EnvConfig:
 # ----------------------------------------------------------------------------------------------
 @dataclass
 class TrainConfig:
+    """The schedule (trainer.Cadence). Units: `frames`, `seed_frames`, `eval_every`, `snapshot_frames` and
+    `log_every` count env frames (agent steps x action repeat) on every backbone. `random_frames` and
+    `train_every` count frames on the Dreamer but AGENT STEPS on backbone=ddpg|drq, as the official
+    num_expl_steps and update_every_steps do (RL-ViGen drq_config.yaml:46,48; CEURL configs/agent/ddpg.yaml:11),
+    so that action repeat 2 keeps 2000 random steps and one update per 2 steps; their seed_frames is
+    converted to seed_frames // action repeat steps, as utils.Until(num_seed_frames, action_repeat)."""
     frames: int = 2_000_010          # env frames (agent steps x action repeat)
-    seed_frames: int = 4000          # frames before learning starts (no updates)
-    random_frames: int = 0           # frames at the start of a run acting uniformly in [-1, 1] whatever
-                                     # seed_actions says (DrQ: 2000, RL-ViGen drq_config.yaml:48 num_expl_steps,
-                                     # drq.py:247-248); 0 = none
+    seed_frames: int = 4000          # frames before learning starts (no updates); ddpg|drq: the first update
+                                     # at agent step seed_frames // action repeat (or the next multiple of
+                                     # train_every)
+    random_frames: int = 0           # the start of a run acting uniformly in [-1, 1] whatever seed_actions
+                                     # says; frames on the Dreamer, agent steps on ddpg|drq (DrQ: 2000 steps,
+                                     # RL-ViGen drq_config.yaml:48 num_expl_steps, drq.py:247-248); 0 = none
     seed_actions: str = "auto"       # actions during the seed frames: "random" (uniform in [-1, 1]) or
                                      # "policy"; auto = the agent's own policy outside pre-training (official
                                      # dreamer_finetune.py: agent.act throughout, the pre-trained agent when
                                      # fine-tuning, the fresh one in phase=train), random in pre-training
-    train_every: int = 10            # frames between updates (5 agent steps)
+    train_every: int = 10            # between updates: frames on the Dreamer (10 = 5 agent steps at action
+                                     # repeat 2), agent steps on ddpg|drq (update_every_steps 2)
     batch_size: int = 50
     batch_length: int = 50
     replay_capacity: int = 2_000_000  # steps (agent steps: frames / action repeat); the oldest episodes are evicted
     prefetch: int = 2
-    eval_every: int = 10_000         # frames; 0 disables periodic evaluation
+    eval_every: int = 10_000         # frames; 0 disables periodic evaluation. The run's end adds one only
+                                     # where an episode or more followed the last (trainer.Run.final_eval_due):
+                                     # fine-tuning's 100010 frames evaluate at 0 (eval_at_start), 10k, ..., 100k
     eval_at_start: bool = False      # also evaluate at frame 0, before any update (the zero-shot policy;
                                      # the official state-based finetune.py evaluates at steps 0, 10k, ...)
     eval_episodes: int = 5

@@ -4,9 +4,10 @@
         ^                                             |
         +------------- agent.policy <-----------------+
 
-One iteration: the policy acts on obs_t (its records go to replay), the updates due at the new frame
-count run, then obs_t+1 is taken. With train.async_collect the vector-env workers step and render
-during those updates (dreamer_peac/driver.py); the schedule and the data are the same either way.
+One iteration at agent step t (the env steps taken so far, as the official loops count global_step):
+the policy acts on obs_t (its records go to replay), the updates due at step t run (`Cadence`), then
+obs_t+1 is taken. With train.async_collect the vector-env workers step and render during those updates
+(dreamer_peac/driver.py); the schedule and the data are the same either way.
 
 Callbacks on the way: the logger (metrics.jsonl, TensorBoard, wandb), periodic evaluation,
 snapshots at fixed frames, and checkpoints (every N minutes and at snapshot frames, written at
@@ -128,6 +129,59 @@ class MetricMean:
         out.update(self.last)
         self.__init__()
         return out
+
+
+@dataclass(frozen=True)
+class Cadence:
+    """When a run acts at random and when it updates, in agent steps t: the env steps taken before the step
+    being sent (the official loops' global_step, which grows by one after each env step). At step t the
+    policy acts (uniformly at random while t is below the random steps), then the updates due at t run, then
+    the env steps; an episode that ended at the step before is in the replay by then.
+
+    backbone=ddpg|drq, in agent steps (CEURL DMC_state pretrain.py:225 / finetune.py:319, RL-ViGen
+    train.py:248, and their agents' update(step): `step % update_every_steps`): one update at every
+    t >= seed with t % every == 0, seed = train.seed_frames // action repeat (utils.Until(num_seed_frames,
+    action_repeat)), every = train.train_every agent steps (update_every_steps); random actions while
+    t < train.random_frames agent steps (RL-ViGen num_expl_steps); the seed steps act in
+    train.seed_actions' mode.
+    backbone=dreamer, in frames f = t * action repeat (DMC_image dreamer_pretrain.py:255-257,
+    dreamer_finetune.py:310-312,394-396):
+    one update at f = seed_frames and one per train.train_every frames after it, so (f - seed_frames) //
+    train_every + 1 by step t; with seed_frames a multiple of train_every (the paper's 4000 and 10) these
+    are the official t >= seed_frames // repeat with t % (train_every // repeat) == 0. Random actions while
+    f < random_frames, the seed mode while f < seed_frames."""
+    action_repeat: int
+    in_steps: bool       # True: seed, random and every are agent steps (the model-free rule)
+    seed: int
+    random: int
+    every: int
+
+    def updates_due(self, t: int) -> int:
+        """Updates the schedule has asked for once step t's updates have run (those of steps 0 .. t)."""
+        if self.in_steps:
+            return 0 if t < self.seed else t // self.every - (self.seed - 1) // self.every
+        f = t * self.action_repeat
+        return 0 if f < self.seed else (f - self.seed) // self.every + 1
+
+    def update_step(self, u: int) -> int:
+        """The agent step of update u (0-based)."""
+        if self.in_steps:
+            return -(-self.seed // self.every) * self.every + u * self.every
+        return -(-(self.seed + u * self.every) // self.action_repeat)
+
+    def mode(self, t: int, seed_mode: str) -> str:
+        """The policy mode at step t: "random", the seed mode (no update yet), or "explore"."""
+        x = t if self.in_steps else t * self.action_repeat
+        return "random" if x < self.random else seed_mode if x < self.seed else "explore"
+
+
+def cadence(cfg: Config) -> Cadence:
+    """The run's `Cadence`: the model-free backbones count train.random_frames and train.train_every in agent
+    steps and convert train.seed_frames (frames) to steps; the Dreamer counts all three in frames."""
+    t, repeat = cfg.train, cfg.env.action_repeat
+    if cfg.backbone in ("ddpg", "drq"):
+        return Cadence(repeat, True, t.seed_frames // repeat, t.random_frames, t.train_every)
+    return Cadence(repeat, False, t.seed_frames, t.random_frames, t.train_every)
 
 
 @dataclass
@@ -256,9 +310,11 @@ class Run:
                          phase=cfg.phase, backbone=cfg.backbone)
         self.eval_env = env_factory(cfg, reward_free=False)
         self.step_frames = self.slots.size * cfg.env.action_repeat
+        self.cadence = cadence(cfg)
         if t.async_collect:
+            per = self.slots.size / t.train_every if self.cadence.in_steps else self.step_frames / t.train_every
             self.say(f"asynchronous collection: {self.slots.size} env workers step while the learner updates "
-                     f"({self.step_frames / t.train_every:g} updates per {self.step_frames}-frame vector step)")
+                     f"({per:g} updates per {self.step_frames}-frame vector step)")
         self.progress = Progress(t.frames, self.counters.frames, cfg.logger.progress)
         self.metrics = MetricMean()
         self.dataset = None
@@ -273,23 +329,27 @@ class Run:
         for slot, rec in records:
             self.replay.add({k: rec[k] for k in self.spec}, worker=slot)
 
+    def step(self) -> int:
+        """The agent step t of the iteration in progress: the env steps taken before the step in flight."""
+        return (self.counters.frames - self.step_frames) // self.cfg.env.action_repeat
+
     def act(self) -> None:
-        t, frames = self.cfg.train, self.counters.frames
-        mode = "random" if frames < t.random_frames else self.seed_mode if frames < t.seed_frames else "explore"
+        mode = self.cadence.mode(self.counters.frames // self.cfg.env.action_repeat, self.seed_mode)
         self._add(self.collector.act(lambda o, s: self.agent.policy(o, s, mode)))
         self.counters.frames += self.step_frames
 
     def learn(self) -> None:
-        """The updates due at the current frame count: one per train_every frames after seed_frames. They
-        see the replay committed so far, which the final obs of the step in flight cannot change."""
+        """The updates due at the step in flight (`Cadence.updates_due`), a catch-up where the replay was not
+        yet ready for one. They see the replay committed so far: every episode that ended before this step
+        (committed by the reset record `act` added), never the step in flight."""
         from .backbones import NonFiniteLossError
 
         t, c = self.cfg.train, self.counters
-        if c.frames < t.seed_frames or (self.dataset is None and not self.agent.ready(self.replay)):
+        due = self.cadence.updates_due(self.step())
+        if c.updates >= due or (self.dataset is None and not self.agent.ready(self.replay)):
             return
         if self.dataset is None:  # the backbone's sampler, from the update the run is at
             self.dataset = self.agent.batches(self.replay, start=c.updates, prefetch=t.prefetch)
-        due = (c.frames - t.seed_frames) // t.train_every + 1
         while c.updates < due:
             try:
                 self.metrics.add(self.agent.update(next(self.dataset)))
@@ -328,10 +388,26 @@ class Run:
             self.save_checkpoint()
             self.last_ckpt, self.ckpt_due = time.time(), False
 
-    def finish(self) -> Dict[str, float]:
-        """End of run: a final evaluation, snapshot and checkpoint. -> the last metrics."""
+    def final_eval_due(self) -> bool:
+        """Whether the run ends with an evaluation of its own: only where the last periodic one is not at the
+        end. The official loops evaluate at frames 0 (state-based), eval_every, 2 eval_every, ... below
+        num_train_frames and nowhere else; their budgets end a few frames past the last one (fine-tuning
+        100010 with eval_every 10000: the last at 100000) only so that the loop reaches it. So the last
+        periodic evaluation counts as the end when less than one episode (env.episode_frames) of training
+        followed it; a run that evaluated nothing, or trained an episode or more after its last evaluation,
+        evaluates once more at its final frame."""
         c, t = self.counters, self.cfg.train
-        if t.eval_every > 0 and (not (self.run_dir / "eval.jsonl").exists() or c.frames % t.eval_every):
+        if t.eval_every <= 0:
+            return False
+        if c.evals_done == 0 and not t.eval_at_start:
+            return True
+        return c.frames - c.evals_done * t.eval_every >= self.cfg.env.episode_frames
+
+    def finish(self) -> Dict[str, float]:
+        """End of run: a final evaluation where due (`final_eval_due`), snapshot and checkpoint. -> the last
+        metrics."""
+        c, t = self.counters, self.cfg.train
+        if self.final_eval_due():
             self.evaluate()
         out = self.metrics.result()
         out["replay_steps"] = torch.tensor(float(len(self.replay)))

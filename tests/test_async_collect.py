@@ -30,8 +30,10 @@ ASYNC = ["train.async_collect=true"]
 
 
 def due(frames: int) -> int:
-    """Updates the schedule asks for after `frames` frames (trainer.py)."""
-    return (frames - SEED_FRAMES) // TRAIN_EVERY + 1 if frames >= SEED_FRAMES else 0
+    """Updates the schedule has run once the counters reach `frames` (trainer.Cadence): the last vector step
+    (2 slots x action repeat 2 = 4 frames) updated at the frames taken before it."""
+    done = frames - 4
+    return (done - SEED_FRAMES) // TRAIN_EVERY + 1 if done >= SEED_FRAMES else 0
 
 
 def read_jsonl(path):

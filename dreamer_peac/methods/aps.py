@@ -247,18 +247,17 @@ class APSState(SkillState):
         commit_moments(self)
 
     # ---- fine-tuning: the least-squares task ---------------------------------------------------------
-    def _steps(self, frames: int) -> int:
-        return frames // self.cfg.env.action_repeat
-
     def regression_due(self, update: int) -> bool:
         """Whether an official regression step r (r > aps_init_steps, r % skill_every == 0) lies between
-        update `update` and the next one of the official schedule."""
+        update `update` and the next one of the official schedule (trainer.Cadence)."""
+        from ..trainer import cadence
+
         if self.phase == "pretrain" or self.skill_every <= 0:
             return False
-        t = self.cfg.train
-        every = max(1, self._steps(t.train_every))
-        s = self._steps(t.seed_frames) + update * every
-        init = self._steps(self.cfg.method.aps_init_steps)
+        c = cadence(self.cfg)
+        every = c.update_step(1) - c.update_step(0)
+        s = c.update_step(update)
+        init = self.cfg.method.aps_init_steps // self.cfg.env.action_repeat
         return any(r > init and r % self.skill_every == 0 for r in range(s + 1, s + every + 1))
 
     def batch_plan(self, update):
