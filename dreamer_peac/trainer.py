@@ -4,9 +4,10 @@
         ^                                             |
         +------------- agent.policy <-----------------+
 
-One iteration: the policy acts on obs_t (its records go to replay), the updates due at the new frame
-count run, then obs_t+1 is taken. With train.async_collect the vector-env workers step and render
-during those updates (dreamer_peac/driver.py); the schedule and the data are the same either way.
+One iteration at agent step t (the env steps taken so far, as the official loops count global_step):
+the policy acts on obs_t (its records go to replay), the updates due at step t run (`Cadence`), then
+obs_t+1 is taken. With train.async_collect the vector-env workers step and render during those updates
+(dreamer_peac/driver.py); the schedule and the data are the same either way.
 
 Callbacks on the way: the logger (metrics.jsonl, TensorBoard, wandb), periodic evaluation,
 snapshots at fixed frames, and checkpoints (every N minutes and at snapshot frames, written at
@@ -24,6 +25,7 @@ import numpy as np
 import torch
 
 from .config import Config, ConfigError, to_dict
+from .schedule import Cadence, make_cadence  # noqa: F401  (Cadence: the loop's schedule)
 
 CKPT_VERSION = 1
 
@@ -130,6 +132,14 @@ class MetricMean:
         return out
 
 
+def cadence(cfg: Config) -> Cadence:
+    """The run's `Cadence`: agent steps on a backbone whose registry row has step_schedule (the model-free
+    ones), frames on the Dreamer (schedule.py)."""
+    from .backbones import registry
+
+    return make_cadence(cfg, registry.get(cfg.backbone).step_schedule)
+
+
 @dataclass
 class Counters:
     frames: int = 0
@@ -155,7 +165,7 @@ def train(cfg: Config, run_dir: Path, resumed: bool, log: Optional[Callable[[str
     logger = Logger(run_dir, cfg.logger, to_dict(cfg))
     run = None
     try:
-        run = Run(cfg, run_dir, resumed, log or logger.log_text, logger)
+        run = run_class(cfg)(cfg, run_dir, resumed, log or logger.log_text, logger)
         if run.counters.frames >= cfg.train.frames:
             run.say(f"{run_dir} is already complete ({run.counters.frames} frames); nothing to do")
             return {}
@@ -258,9 +268,11 @@ class Run:
                          phase=cfg.phase, backbone=cfg.backbone)
         self.eval_env = env_factory(cfg, reward_free=False)
         self.step_frames = self.slots.size * cfg.env.action_repeat
+        self.cadence = cadence(cfg)
         if t.async_collect:
+            per = self.slots.size / t.train_every if self.cadence.in_steps else self.step_frames / t.train_every
             self.say(f"asynchronous collection: {self.slots.size} env workers step while the learner updates "
-                     f"({self.step_frames / t.train_every:g} updates per {self.step_frames}-frame vector step)")
+                     f"({per:g} updates per {self.step_frames}-frame vector step)")
         self.progress = Progress(t.frames, self.counters.frames, cfg.logger.progress)
         self.metrics = MetricMean()
         self.dataset = None
@@ -275,23 +287,27 @@ class Run:
         for slot, rec in records:
             self.replay.add({k: rec[k] for k in self.spec}, worker=slot)
 
+    def step(self) -> int:
+        """The agent step t of the iteration in progress: the env steps taken before the step in flight."""
+        return (self.counters.frames - self.step_frames) // self.cfg.env.action_repeat
+
     def act(self) -> None:
-        t, frames = self.cfg.train, self.counters.frames
-        mode = "random" if frames < t.random_frames else self.seed_mode if frames < t.seed_frames else "explore"
+        mode = self.cadence.mode(self.counters.frames // self.cfg.env.action_repeat, self.seed_mode)
         self._add(self.collector.act(lambda o, s: self.agent.policy(o, s, mode)))
         self.counters.frames += self.step_frames
 
     def learn(self) -> None:
-        """The updates due at the current frame count: one per train_every frames after seed_frames. They
-        see the replay committed so far, which the final obs of the step in flight cannot change."""
+        """The updates due at the step in flight (`Cadence.updates_due`), a catch-up where the replay was not
+        yet ready for one. They see the replay committed so far: every episode that ended before this step
+        (committed by the reset record `act` added), never the step in flight."""
         from .backbones.contract import NonFiniteLossError
 
         t, c = self.cfg.train, self.counters
-        if c.frames < t.seed_frames or (self.dataset is None and not self.agent.ready(self.replay)):
+        due = self.cadence.updates_due(self.step())
+        if c.updates >= due or (self.dataset is None and not self.agent.ready(self.replay)):
             return
         if self.dataset is None:  # the backbone's sampler, from the update the run is at
             self.dataset = self.agent.batches(self.replay, start=c.updates, prefetch=t.prefetch)
-        due = (c.frames - t.seed_frames) // t.train_every + 1
         while c.updates < due:
             try:
                 self.metrics.add(self.agent.update(next(self.dataset)))
@@ -326,17 +342,41 @@ class Run:
         self.progress.update(c.frames, ret=c.last_return)
         if time.time() - self.last_ckpt >= t.checkpoint_minutes * 60:
             self.ckpt_due = True
-        if self.ckpt_due and self.collector.is_first.all():  # episode boundary: replay and counters agree
+        if self.ckpt_due and self.at_boundary():  # episode boundary: replay and counters agree
             self.save_checkpoint()
             self.last_ckpt, self.ckpt_due = time.time(), False
 
-    def finish(self) -> Dict[str, float]:
-        """End of run: a final evaluation, snapshot and checkpoint. -> the last metrics."""
+    def at_boundary(self) -> bool:
+        """Whether a checkpoint may be written now: every slot at an episode boundary."""
+        return bool(self.collector.is_first.all())
+
+    def stored_steps(self) -> int:
+        """The steps the learner holds (the replay's)."""
+        return len(self.replay)
+
+    def final_eval_due(self) -> bool:
+        """Whether the run ends with an evaluation of its own: only where the last periodic one is not at the
+        end. The official loops evaluate at frames 0 (state-based), eval_every, 2 eval_every, ... below
+        num_train_frames and nowhere else; their budgets end a few frames past the last one (fine-tuning
+        100010 with eval_every 10000: the last at 100000) only so that the loop reaches it. So the last
+        periodic evaluation counts as the end when less than one episode (env.episode_frames) of training
+        followed it; a run that evaluated nothing, or trained an episode or more after its last evaluation,
+        evaluates once more at its final frame."""
         c, t = self.counters, self.cfg.train
-        if t.eval_every > 0 and (not (self.run_dir / "eval.jsonl").exists() or c.frames % t.eval_every):
+        if t.eval_every <= 0:
+            return False
+        if c.evals_done == 0 and not t.eval_at_start:
+            return True
+        return c.frames - c.evals_done * t.eval_every >= self.cfg.env.episode_frames
+
+    def finish(self) -> Dict[str, float]:
+        """End of run: a final evaluation where due (`final_eval_due`), snapshot and checkpoint. -> the last
+        metrics."""
+        c, t = self.counters, self.cfg.train
+        if self.final_eval_due():
             self.evaluate()
         out = self.metrics.result()
-        out["replay_steps"] = torch.tensor(float(len(self.replay)))
+        out["replay_steps"] = torch.tensor(float(self.stored_steps()))
         if c.frames != self.last_log_frames:   # one record per step (the last periodic log may be at it)
             self.logger.log(c.frames, out)
         if self.cfg.phase == "pretrain" and c.frames not in c.snapshots_done:
@@ -367,7 +407,7 @@ class Run:
         now, c = time.time(), self.counters
         out = self.metrics.result()
         out["fps"] = torch.tensor((c.frames - self.last_log_frames) / max(now - self.last_log_time, 1e-9))
-        out["replay_steps"] = torch.tensor(float(len(self.replay)))
+        out["replay_steps"] = torch.tensor(float(self.stored_steps()))
         out["updates"] = torch.tensor(float(c.updates))
         self.logger.log(c.frames, out)
         self.progress.write(summary_line(c.frames, out))
@@ -417,3 +457,199 @@ def check_snapshot_suite(snapshot: dict, suite) -> None:
         raise ConfigError(
             f"the snapshot was pre-trained on embodiments {[e['name'] for e in theirs]}, but suite "
             f"{suite.name} trains on {[e['name'] for e in ours]}; the number and order must match")
+
+
+# ----------------------------------------------------------------------------------------------
+# An on-policy backbone with its own batched env
+# ----------------------------------------------------------------------------------------------
+def run_class(cfg: Config):
+    """Run, or OnPolicyRun for a backbone whose registry row brings its own vector env (vector_env)."""
+    from .backbones import registry
+
+    return OnPolicyRun if registry.get(cfg.backbone).vector_env is not None else Run
+
+
+def _numpy_tree(obj):
+    """A checkpoint's tensors back as numpy arrays (a vector env's state dict holds numpy)."""
+    if torch.is_tensor(obj):
+        return obj.numpy()
+    if isinstance(obj, dict):
+        return {k: _numpy_tree(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_numpy_tree(v) for v in obj]
+    return obj
+
+
+class OnPolicyRun(Run):
+    """The loop of `train` for an on-policy backbone over N batched envs (backbones/ppo): the registry row's
+    vector_env replaces the env slots and the replay. One iteration of `train` is one control step of all
+    N envs (N frames): `act` steps them and hands the step to the agent (`agent.record`), `learn` runs the
+    agent's update once its rollout is full (`agent.ready`; its batch is that rollout), `observe` logs the
+    episodes that ended. Evaluation runs the policy's eval mode on a second batched env of
+    len(eval ids) x train.eval_episodes envs (evaluate.evaluate_vector). A checkpoint may be written at
+    any step: it holds the agent (with the rollout recorded so far and its position), the env's state
+    (physics, RNG, curriculum levels, commands, counters) and the obs the envs go on from."""
+
+    def __init__(self, cfg: Config, run_dir: Path, resumed: bool, say: Callable[[str], None], logger):
+        import envs
+
+        from . import allocator
+        from .backbones import registry
+        from .checkpoint import Checkpointer, load_snapshot
+
+        self.cfg, self.run_dir, self.say, self.logger = cfg, run_dir, say, logger
+        self.slots = self.replay = self.env = self.eval_vec = None
+        suite = self.suite = envs.get_suite(cfg.env.suite)
+        if cfg.phase == "pretrain" and cfg.env.task not in suite.tasks:
+            cfg.env.task = suite.pretrain_task
+        suite.check_task(cfg.env.task)
+        self.train_ids = suite.resolve_ids(cfg.env.embodiments)
+        self.eval_ids = suite.resolve_ids(cfg.env.eval_embodiments)
+        say(allocator.apply(cfg.train.allocator))
+        self.device = resolve_device(cfg)
+        if cfg.train.threads > 0:
+            torch.set_num_threads(cfg.train.threads)
+        seed_everything(cfg.seed)
+        self.reward_free = cfg.phase == "pretrain"
+        self.row = registry.get(cfg.backbone)
+        obs_spec, self.act_dim = self.row.env_spec(cfg)
+        snapshot = None
+        if cfg.phase == "finetune" and not resumed:
+            snapshot = load_snapshot(cfg.snapshot)
+            check_snapshot_suite(snapshot, suite)
+        self.agent = registry.make_agent(cfg, obs_spec, self.act_dim, suite.num_train, self.device)
+        self.ckpt = Checkpointer(run_dir)
+        self.counters = Counters(episodes=[0])
+        self.env = self.row.vector_env(cfg, self.train_ids, self.reward_free, cfg.seed)
+        self.obs = torch.from_numpy(self.env.reset())
+        self.embodiment_ids = torch.from_numpy(np.asarray(self.env.embodiment_ids, np.int64))
+        say(f"{self.env.num_envs} batched envs ({type(self.env).__name__}) on {cfg.env.suite}/{cfg.env.task}, "
+            f"embodiments {sorted(set(self.train_ids))}")
+        if resumed:
+            self._resume()
+        elif snapshot is not None:
+            copied = self.agent.load_pretrained(snapshot["agent"])
+            say(f"fine-tuning from {cfg.snapshot} (frame {snapshot.get('frame')}): copied {', '.join(copied)}")
+
+    def _resume(self) -> None:
+        from .checkpoint import restore_rng
+        from .evaluate import write_csv
+        from .rundir import truncate_jsonl
+
+        state = self.ckpt.load_latest()
+        if state is None:
+            raise RunError(f"{self.run_dir} has no readable checkpoint to resume from")
+        self.agent.load_state_dict(state["agent"])
+        self.env.load_state_dict(_numpy_tree(state["env"]))
+        self.obs = state["obs"].clone()
+        self.counters = Counters(**state["counters"])
+        restore_rng(state["rng"])
+        for name, key in (("metrics.jsonl", "step"), ("eval.jsonl", "frame")):
+            truncate_jsonl(self.run_dir / name, key, self.counters.frames)
+        if (self.run_dir / "eval.jsonl").exists():
+            write_csv(self.run_dir / "eval.jsonl", self.run_dir / "eval.csv")
+        self.say(f"resumed from checkpoint at frame {self.counters.frames} ({self.counters.updates} updates, "
+                 f"rollout step {self.stored_steps()})")
+
+    def start(self) -> None:
+        from .logger import Progress
+
+        cfg, t = self.cfg, self.cfg.train
+        self.meta = dict(method=cfg.method.name, suite=cfg.env.suite, task=cfg.env.task, seed=cfg.seed,
+                         phase=cfg.phase, backbone=cfg.backbone)
+        self.step_frames = self.env.num_envs
+        self.progress = Progress(t.frames, self.counters.frames, cfg.logger.progress)
+        self.metrics = MetricMean()
+        self.dataset = None
+        self.last_ckpt = time.time()
+        self.last_log_frames, self.last_log_time = self.counters.frames, time.time()
+        self.ckpt_due = False
+        self.episode_info = None
+        if t.eval_every > 0 and t.eval_at_start and self.counters.frames == 0:
+            self.evaluate()
+
+    def act(self) -> None:
+        tic = time.perf_counter()
+        out, _ = self.agent.policy({"state": self.obs}, None, "explore")
+        toc = time.perf_counter()
+        obs, reward, done, info = self.env.step(out["action"].float().cpu().numpy())
+        self.metrics.add({"time/policy_ms": torch.tensor(1000 * (toc - tic)),
+                          "time/env_ms": torch.tensor(1000 * (time.perf_counter() - toc))})
+        nxt = torch.from_numpy(obs)
+        self.agent.record(self.obs, out, torch.from_numpy(reward), torch.from_numpy(done),
+                          torch.from_numpy(np.asarray(info["time_out"])),
+                          torch.from_numpy(np.asarray(info["terminal_obs"], np.float32)), nxt, self.embodiment_ids)
+        self.obs = nxt
+        self.episode_info = info.get("episode")
+        self.counters.frames += self.step_frames
+
+    def learn(self) -> None:
+        from .backbones.contract import NonFiniteLossError
+
+        c = self.counters
+        if not self.agent.ready(None):
+            return
+        if self.dataset is None:
+            self.dataset = self.agent.batches(None, start=c.updates, prefetch=0)
+        tic = time.perf_counter()
+        try:
+            self.metrics.add(self.agent.update(next(self.dataset)))
+        except NonFiniteLossError as exc:
+            raise RunError(f"stopped at frame {c.frames}: {exc}. The last good checkpoint "
+                           f"in {self.run_dir / 'checkpoints'} is untouched.") from None
+        self.metrics.add({"time/update_ms": torch.tensor(1000 * (time.perf_counter() - tic))})
+        c.updates += 1
+
+    def observe(self) -> None:
+        ep, self.episode_info = self.episode_info, None
+        if ep is None:
+            return
+        ids = np.asarray(ep["env_ids"])
+        rets = np.asarray(ep["return"], np.float64)
+        self.counters.last_return = float(rets.mean())
+        if not self.reward_free:
+            self.metrics.add({"episode/return": torch.tensor(float(rets.mean()))})
+            eids = self.embodiment_ids.numpy()[ids]
+            for e in np.unique(eids):
+                self.metrics.add({f"episode/return_e{int(e)}": torch.tensor(float(rets[eids == e].mean()))})
+        self.metrics.add({"episode/length": torch.tensor(float(np.mean(ep["length"]))),
+                          "episode/level": torch.tensor(float(np.mean(ep["level"]))),
+                          "episode/x": torch.tensor(float(np.mean(ep["x"])))})
+
+    def at_boundary(self) -> bool:
+        return True     # the rollout so far is part of the agent's state
+
+    def stored_steps(self) -> int:
+        return int(self.agent.ppo.storage.step) if getattr(self.agent, "ppo", None) is not None else 0
+
+    def close(self) -> None:
+        for env in (self.env, self.eval_vec):
+            if env is not None:
+                env.close()
+
+    def evaluate(self) -> None:
+        from .evaluate import append_records, evaluate_vector, summarize
+
+        cfg = self.cfg
+        episodes = max(1, cfg.train.eval_episodes)
+        if self.eval_vec is None:   # built once; every evaluation starts from its state after the first reset
+            ids = [e for e in self.eval_ids for _ in range(episodes)]
+            self.eval_vec = self.row.vector_env(cfg, ids, False, cfg.seed + 10_000, num_envs=len(ids),
+                                                random_start=False)
+            self.eval_obs0 = self.eval_vec.reset()
+            self.eval_state0 = self.eval_vec.state_dict()
+        steps = cfg.ppo.eval_steps or cfg.env.episode_frames
+        records = evaluate_vector(self.agent, self.eval_vec, self.eval_state0, self.eval_obs0, self.eval_ids,
+                                  episodes, steps, self.suite, self.counters.frames, self.meta, self.device)
+        append_records(self.run_dir, records)
+        out = summarize(records)
+        out["eval/x_mean"] = float(np.nanmean([r["x_mean"] for r in records]))
+        self.metrics.add({k: torch.tensor(v) for k, v in out.items()})
+
+    def save_checkpoint(self) -> None:
+        from .checkpoint import capture_rng
+
+        state = dict(version=CKPT_VERSION, config=to_dict(self.cfg), agent=self.agent.state_dict(),
+                     env=self.env.state_dict(), obs=self.obs.clone(), rng=capture_rng(),
+                     counters=dict(vars(self.counters)))
+        self.ckpt.save(state, self.counters.frames)

@@ -101,11 +101,12 @@ def find_cycle(graph: Dict[str, Set[str]]):
 # The floors, bottom first: a module imports only modules of its own floor or below. A module matches
 # the longest prefix listed; a module of no floor fails the test (place it when adding it).
 FLOORS = (
-    ("base", ("envs", "dreamer_peac.backbones.contract", "dreamer_peac.precision")),
+    ("base", ("envs", "dreamer_peac.backbones.contract", "dreamer_peac.precision", "dreamer_peac.schedule")),
     ("backbone parts", ("dreamer_peac.backbones.dreamer.nets", "dreamer_peac.backbones.dreamer.world_model",
                         "dreamer_peac.backbones.dreamer.behavior", "dreamer_peac.backbones.ddpg.nets",
                         "dreamer_peac.backbones.ddpg.method", "dreamer_peac.backbones.ddpg.checks",
-                        "dreamer_peac.backbones.drq.nets", "dreamer_peac.backbones.drq.checks")),
+                        "dreamer_peac.backbones.drq.nets", "dreamer_peac.backbones.drq.checks",
+                        "dreamer_peac.backbones.ppo.method")),
     ("methods", ("dreamer_peac.methods",)),
     ("agents", ("dreamer_peac.backbones",)),         # agent.py, method_table.py and the package files
     ("registry", (REGISTRY,)),

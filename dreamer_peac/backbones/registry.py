@@ -5,6 +5,8 @@ folder and what it learns from, and the only place in the package that names a b
     dreamer   Agent (DreamerV2)                   64x64 pixels        PEAC, LBS, DIAYN, their PEAC forms, baselines
               (or the state vector, model.obs=state)
     ddpg      DDPGAgent                           the state vector    PEAC, ten baselines, DDPG
+    ppo       PPOAgent (on-policy: its own        the state vector    PEAC, ICM, RND, LBS, PPO
+              batched A1 env, vector_env)
     drq       DrQAgent (a DDPGAgent: the model-   3 stacked 84x84     PEAC, ICM, RND, LBS, DrQ
               free family's replay sampler,       frames
               method contract, checkpoint and hand-over)
@@ -44,8 +46,14 @@ class Backbone:
     reduced_precision  whether train.precision may be bf16 / fp16
     check_config  cfg -> None, or the message of the first of its own settings that is out of range
     summary       one line for `--list-methods` and docs
+    step_schedule whether train.random_frames / train.train_every count agent steps (the official model-free
+                  loops' num_expl_steps / update_every_steps) rather than frames (trainer.py Cadence)
     paper_seeds   {suite name or suite kind: (seed count, where the paper says it)}: the tables of the paper
                   this backbone reproduces, and so the default of a protocol grid's `seeds=` there
+    vector_env    None (the trainer's env slots step one gymnasium env each), or, for an on-policy backbone
+                  that steps N batched envs itself: (cfg, ids, reward_free, seed, num_envs=None,
+                  random_start=True) -> a vector env (backbones/ppo/vec_env.py); trainer.OnPolicyRun drives it
+    env_spec      with vector_env: cfg -> (obs_spec, act_dim) of that env, without building one
     """
 
     name: str
@@ -57,7 +65,10 @@ class Backbone:
     reduced_precision: bool = False
     check_config: Optional[Callable[[Any], Optional[str]]] = None
     summary: str = ""
+    step_schedule: bool = False
     paper_seeds: Mapping[str, Tuple[int, str]] = field(default_factory=dict)
+    vector_env: Optional[Callable[..., Any]] = None
+    env_spec: Optional[Callable[[Any], Any]] = None
 
 
 _ROWS: Dict[str, Backbone] = {}
@@ -232,9 +243,47 @@ register(Backbone("dreamer", agent=_dreamer_agent, methods=_dreamer_methods, obs
                   summary="DreamerV2: a world model, and an actor-critic that learns in its imagination",
                   paper_seeds={s: (3, "the paper's image-based DMC tables use 3 seeds") for s in _PAPER_DMC}))
 register(Backbone("ddpg", agent=_ddpg_agent, methods=_ddpg_methods, obs=("state",), config_dir="ddpg", check_config=_ddpg_checks,
+                  step_schedule=True,
                   summary="state-based DDPG of the official code (the paper's state DMC tables)",
                   paper_seeds={s: (10, "the paper's state-based DMC tables use 10 seeds") for s in _PAPER_DMC}))
 register(Backbone("drq", agent=_drq_agent, methods=_drq_methods, obs=("pixels",), config_dir="drq", check_config=_drq_checks,
+                  step_schedule=True,
                   summary="DrQ from stacked pixels, a SAC with random shifts (the paper's Robosuite backbone)",
                   paper_seeds={"robosuite": (3, "the paper's Robosuite table: 3 seeds (its commented-out caption; "
                                                 "the compiled text gives no count)")}))
+
+
+def _ppo_agent(*args):
+    from .ppo.agent import PPOAgent
+
+    return PPOAgent(*args)
+
+
+def _ppo_methods():
+    from .ppo.method_table import METHODS
+
+    return METHODS
+
+
+def _ppo_checks(cfg):
+    from .ppo.checks import check_config
+
+    return check_config(cfg)
+
+
+def _ppo_vector_env(*args, **kw):
+    from .ppo.vec_env import make_vector_env
+
+    return make_vector_env(*args, **kw)
+
+
+def _ppo_env_spec(cfg):
+    from .ppo.vec_env import env_spec
+
+    return env_spec(cfg)
+
+
+register(Backbone("ppo", agent=_ppo_agent, methods=_ppo_methods, obs=("state",), config_dir="ppo",
+                  check_config=_ppo_checks, vector_env=_ppo_vector_env, env_spec=_ppo_env_spec,
+                  summary="PPO from proprioceptive states over N batched MuJoCo envs (the paper's A1-disabled "
+                          "backbone; MuJoCo, not the paper's Isaac Gym)"))
