@@ -181,7 +181,15 @@ class PEACState(StateMethod):
     summary = "cross-embodiment reward R_CE from a history model"
     reference = "Ying et al. 2024, PEAC: Unsupervised Pre-training for Cross-Embodiment RL (NeurIPS)"
     pretrains = True
-    train_in_finetune = True     # the fresh discriminator keeps training when fine-tuning, unused (peac.py:112-113)
+
+    @property
+    def train_in_finetune(self) -> bool:
+        """Whether the fresh q(e | h) trains when fine-tuning: method.finetune_disc=train on DDPG / DrQ (the
+        official keeps training it, unused, CEURL peac.py:112-113), not by default (off: the same batches,
+        history windows included, without its cost)."""
+        if self.cfg.backbone in ("ddpg", "drq"):
+            return self.cfg.method.finetune_disc == "train"
+        return True
 
     def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
         super().__init__(cfg, obs_dim, act_dim, num_embodiments)

@@ -60,8 +60,11 @@ def draw_shifts(n: int, pad: int, device=None) -> Tensor:
 
 
 def random_shift(x: Tensor, pad: int, shifts: Optional[Tensor] = None) -> Tensor:
-    """x (B,c,P,P) float -> (B,c,P,P): replicate-padded by `pad`, cropped at `shifts` (B,2) = (dx, dy)
-    (drawn when None). Output pixel (i, j) of sample b is padded[b, :, i + dy_b, j + dx_b]."""
+    """x (B,c,P,P), any dtype (the uint8 frames) -> (B,c,P,P) of x's dtype: replicate-padded by `pad`, cropped
+    at `shifts` (B,2) = (dx, dy) (drawn when None). Output pixel (i, j) of sample b is
+    padded[b, :, i + dy_b, j + dx_b] = x[b, :, clamp(i + dy_b - pad), clamp(j + dx_b - pad)] (replicate
+    padding is the clamp of the crop index), so one gather with clamped indices reads the frame itself;
+    casting after it gives the numbers of padding and cropping the float frame."""
     n, c, h, w = x.shape
     if h != w:
         raise ValueError(f"random_shift needs square frames, got {h}x{w}")
@@ -69,12 +72,12 @@ def random_shift(x: Tensor, pad: int, shifts: Optional[Tensor] = None) -> Tensor
         return x
     if shifts is None:
         shifts = draw_shifts(n, pad, x.device)
-    padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
+    shifts = shifts.to(x.device)
     ar = torch.arange(h, device=x.device)
-    rows = (ar[None, :] + shifts[:, 1:2].to(x.device)).view(n, 1, h, 1).expand(n, c, h, w + 2 * pad)
-    out = padded.gather(2, rows)                                              # (B,c,P,P+2 pad)
-    cols = (ar[None, :] + shifts[:, 0:1].to(x.device)).view(n, 1, 1, w).expand(n, c, h, w)
-    return out.gather(3, cols)
+    rows = (ar[None, :] + shifts[:, 1:2] - pad).clamp_(0, h - 1)                  # (B,P)
+    cols = (ar[None, :] + shifts[:, 0:1] - pad).clamp_(0, w - 1)                  # (B,P)
+    index = (rows[:, :, None] * w + cols[:, None, :]).view(n, 1, h * w).expand(n, c, h * w)
+    return x.reshape(n, c, h * w).gather(2, index).view(n, c, h, w)
 
 
 class Actor(nn.Module):
