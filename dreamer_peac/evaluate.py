@@ -85,3 +85,47 @@ def summarize(records: List[dict]) -> Dict[str, float]:
         if vals:
             out[f"eval/{split}_return"] = float(np.mean(vals))
     return out
+
+
+@torch.no_grad()
+def evaluate_vector(agent, env, start_state: dict, start_obs, embodiment_ids: Sequence[int], episodes: int,
+                    steps: int, suite, frame: int, meta: Dict[str, object], device: torch.device) -> List[dict]:
+    """Evaluation on an on-policy backbone's batched env (registry row vector_env): `env` holds
+    len(embodiment_ids) x episodes envs (env i runs embodiment embodiment_ids[i % len]), loaded from
+    `start_state` (its state right after its first reset, so that every evaluation starts from the same
+    states) and stepped with the policy's eval mode for at most `steps` control steps; each env's return is
+    that of its first episode (cut at `steps` when it has not ended by then). One record per embodiment, as
+    `evaluate` writes them, with the mean forward distance of the episodes (`x_mean`, m)."""
+    env.load_state_dict(start_state)
+    obs = torch.as_tensor(start_obs)
+    n = env.num_envs
+    ret, dist = np.zeros(n), np.zeros(n)
+    live = np.ones(n, bool)
+    for _ in range(int(steps)):
+        out, _ = agent.policy({"state": obs.to(device)}, None, "eval")
+        obs_np, reward, done, info = env.step(out["action"].float().cpu().numpy())
+        ret[live] += reward[live]
+        ep = info.get("episode")
+        if ep is not None:
+            ended = ep["env_ids"][live[ep["env_ids"]]]
+            dist[ended] = np.asarray(ep["x"])[live[ep["env_ids"]]]
+            live[ended] = False
+        obs = torch.from_numpy(obs_np)
+        if not live.any():
+            break
+    if live.any():   # cut at `steps`: the distance so far (A1BatchEnv: qpos x is state[:, 1], after the time)
+        dist[live] = (np.asarray(env.state)[live, 1] - np.asarray(env.origins)[live, 0]
+                      if hasattr(env, "origins") else np.nan)
+    records = []
+    ids = np.asarray(env.embodiment_ids)
+    for eid in dict.fromkeys(int(e) for e in embodiment_ids):
+        sel = ids == eid
+        emb = suite.embodiment(eid)
+        returns = ret[sel]
+        records.append(dict(
+            frame=int(frame), embodiment_id=eid, embodiment_name=emb.name,
+            split="train" if eid < suite.num_train else "unseen",
+            return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
+            episodes=int(sel.sum()), returns=[float(r) for r in returns],
+            x_mean=float(np.nanmean(dist[sel])) if np.isfinite(dist[sel]).any() else float("nan"), **meta))
+    return records

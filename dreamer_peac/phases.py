@@ -105,13 +105,19 @@ def check_handover(cfg: Config, snapshot: dict, snapshot_cfg: Config) -> None:
     from .config import shape_changes
     from .trainer import env_factory, observation_spec
 
+    from .backbones.registry import get
+
     suite = envs.get_suite(cfg.env.suite)
-    ensure_backend()
-    env = env_factory(cfg, reward_free=False)(suite.resolve_ids(cfg.env.embodiments)[0])
-    try:
-        obs_spec, act_dim = observation_spec(env, cfg), int(env.action_space.shape[0])
-    finally:
-        env.close()
+    row = get(cfg.backbone)
+    if row.env_spec is not None:     # a backbone with its own batched env knows its sizes without one
+        obs_spec, act_dim = row.env_spec(cfg)
+    else:
+        ensure_backend()
+        env = env_factory(cfg, reward_free=False)(suite.resolve_ids(cfg.env.embodiments)[0])
+        try:
+            obs_spec, act_dim = observation_spec(env, cfg), int(env.action_space.shape[0])
+        finally:
+            env.close()
     with torch.device("meta"):
         agent = make_agent(cfg, obs_spec, act_dim, suite.num_train, torch.device("meta"))
     bad = module_mismatches(agent.nets, snapshot.get("agent", {}), agent.transfer_modules())

@@ -31,6 +31,8 @@ LBS, DIAYN, SMM, APS, CIC, BeCL, PEAC; the context ablations (`table_app_abla_co
 own group below them, and plain DDPG (no pre-training) comes last. The DrQ rows (pixels; the paper's
 Robosuite backbone) are the paper's Robosuite tables (`table_app_robosuite`, `table_robosuite_isaacgym`):
 ICM, RND, LBS, PEAC, and plain DrQ (no pre-training) last; robosuite_table.py writes their per-arm table.
+The PPO rows (states, batched A1 envs) are the paper's A1-disabled (Isaac Gym) table: ICM, RND, LBS, PEAC,
+then plain PPO; a1_table.py writes it, labelled as MuJoCo numbers.
 """
 from __future__ import annotations
 
@@ -52,6 +54,7 @@ PAPER_LAYOUT: Tuple[Tuple[str, Tuple[Tuple[str, str], ...]], ...] = (
     (OTHER, (("dreamer", "DreamerV2"),)),
 )
 STATE, ABLATION, ROBOSUITE = "State-based DMC", "Context ablation", "Robosuite"
+A1 = "A1-disabled (MuJoCo)"   # the paper's table is Isaac Gym; these rows are MuJoCo runs (a1_table.py)
 # the state-based DDPG tables and the DrQ Robosuite tables, in the paper's row order: data about the paper's
 # tables, keyed by the backbone whose runs fill them (the one place analysis/ names a backbone)
 BACKBONE_LAYOUTS: Dict[str, Tuple] = {
@@ -66,6 +69,10 @@ BACKBONE_LAYOUTS: Dict[str, Tuple] = {
         (ROBOSUITE, (("icm", "ICM"), ("rnd", "RND"), ("lbs", "LBS"), ("peac", "PEAC"))),
         (OTHER, (("drq", "DrQ"),)),
     ),
+    "ppo": (
+        (A1, (("icm", "ICM"), ("rnd", "RND"), ("lbs", "LBS"), ("peac", "PEAC"))),
+        (OTHER, (("ppo", "PPO"),)),
+    ),
 }
 _POSITION: Dict[str, Tuple[int, int]] = {m: (gi, mi) for gi, (_, ms) in enumerate(PAPER_LAYOUT)
                                          for mi, (m, _) in enumerate(ms)}
@@ -76,6 +83,8 @@ for _layout in BACKBONE_LAYOUTS.values():
             _TABLE_NAME.setdefault(_m, _name)
 # the backbone of the paper's Robosuite tables (robosuite_table.py)
 ROBOSUITE_BACKBONE = next(b for b, groups in BACKBONE_LAYOUTS.items() if any(g == ROBOSUITE for g, _ in groups))
+# the backbone of the paper's A1-disabled table (a1_table.py)
+A1_BACKBONE = next(b for b, groups in BACKBONE_LAYOUTS.items() if any(g == A1 for g, _ in groups))
 
 
 def _backbone_order() -> Tuple[str, ...]:

@@ -194,6 +194,20 @@ def write_robosuite(runs, scores: pd.DataFrame, tables: Path, which: str, warn: 
     return [text]
 
 
+def write_a1(scores: pd.DataFrame, tables: Path, which: str, written: List[str]) -> List[str]:
+    """tables/a1_disabled_ppo.{md,csv} where PPO runs on A1 suites were scored (a1_table.py)."""
+    from .a1_table import a1_markdown, a1_table
+
+    wide = a1_table(scores)
+    if wide.empty:
+        return []
+    tables.mkdir(parents=True, exist_ok=True)
+    _write(tables / "a1_disabled_ppo.csv", written, frame=wide, index=True)
+    text = a1_markdown(wide, SCORE_TITLES[which])
+    _write(tables / "a1_disabled_ppo.md", written, text)
+    return [text]
+
+
 def write_score_set(scores: pd.DataFrame, out: Path, which: str, reps: int, seed: int, warn: List[str],
                     written: List[str], runs=(), transfer=()) -> Tuple[List[str], Optional[pd.DataFrame]]:
     """Tables and aggregates of one score ("final" under OUT, "best" under OUT/best): (Markdown, aggregates).
@@ -202,6 +216,7 @@ def write_score_set(scores: pd.DataFrame, out: Path, which: str, reps: int, seed
     out.mkdir(parents=True, exist_ok=True)
     md = write_tables(scores, out / "tables", which, written)
     md += write_robosuite(runs, scores, out / "tables", which, warn, written, transfer)
+    md += write_a1(scores, out / "tables", which, written)
     agg = write_aggregates(scores, out, reps, seed, warn, written, which)
     if agg is not None:
         lines = aggregates_markdown(agg)

@@ -42,6 +42,7 @@ from .explore_state import ExplorationState
 
 from .urlb import (ExplorationBaseline, ReplayRewardHead, embed_sizes, masked_mean, next_step_valid,
                    orthogonal_init, relu_mlp)
+from ..backbones.ppo.method import RolloutMethod
 
 Tensor = torch.Tensor
 
@@ -142,3 +143,9 @@ class ICMState(ExplorationState):
     def intrinsic_reward(self, batch):
         err = forward_error(self.icm, batch["obs"], batch["action"], batch["next_obs"])
         return curiosity_reward(err, self.cfg.method.icm_scale), {}
+
+
+# ---- the PPO adapter (backbone=ppo) -------------------------------------------------------------------
+
+class ICMPPO(RolloutMethod, ICMState):
+    """ICM on PPO: ICMState's forward and inverse models, loss and reward on the rollout's (s, a, s')."""

@@ -36,6 +36,7 @@ from ..backbones.dreamer.nets import ScalarHead, StreamNorm, unit_normal_nll
 from .base import Method
 from .explore_state import ExplorationState
 from .urlb import orthogonal_init, relu_mlp
+from ..backbones.ppo.method import RolloutMethod
 
 Tensor = torch.Tensor
 
@@ -153,3 +154,9 @@ class LBSState(ExplorationState):
     def intrinsic_reward(self, batch):
         pred = self.lbs_pred(self.pred_input(batch)).squeeze(-1).float()
         return self.cfg.method.lbs_scale * pred, {}
+
+
+# ---- the PPO adapter (backbone=ppo) -------------------------------------------------------------------
+
+class LBSPPO(RolloutMethod, LBSState):
+    """LBS on PPO: LBSState's latent model and surprise regressor on the rollout's (s, a, s')."""

@@ -32,6 +32,7 @@ from torch import nn
 from ..backbones.ddpg.method import StateMethod
 from ..backbones.dreamer.nets import Discriminator, StreamNorm
 from .base import Method
+from ..backbones.ppo.method import RolloutMethod
 
 Tensor = torch.Tensor
 
@@ -219,3 +220,38 @@ class PEACState(StateMethod):
                        r_ce=reward.mean(),
                        context_confusion=confusion(logits.detach(), labels, self.num_embodiments))
         return {"context": ce}, metrics, reward
+
+
+# ---- the PPO adapter (backbone=ppo, the paper's A1-disabled setting) ------------------------------------
+
+class PEACPPO(RolloutMethod, PEACState):
+    """PEAC on PPO as the paper states it for Markovian policies: q(e | h_t) = ContextGRU over the last
+    ppo.peac_history (24) (s, a) pairs (GRUCell S + A -> ppo.peac_hidden (128), from a zero state, then
+    relu and a Linear to the N = 12 logits), trained by cross-entropy with its own Adam (ppo.method_lr)
+    on every rollout; R_CE(h_t) = -log q(e_true | h_t) (r_ce above, times method.beta) replaces the
+    extrinsic reward in pre-training. Pairs of an earlier episode are zeros. The policy sees s_t alone."""
+
+    def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
+        StateMethod.__init__(self, cfg, obs_dim, act_dim, num_embodiments)
+        self.context = ContextGRU(obs_dim, act_dim, cfg.ppo.peac_hidden, num_embodiments)
+
+    @property
+    def history(self) -> int:
+        return self.cfg.ppo.peac_history
+
+    @property
+    def train_in_finetune(self) -> bool:
+        """method.finetune_disc=train: the fresh q(e | h) keeps training (unused) when fine-tuning."""
+        return self.cfg.method.finetune_disc == "train"
+
+    def groups(self):
+        return {"context": (["context"], self.lr())}
+
+    @torch.no_grad()
+    def intrinsic_reward(self, batch):
+        logits = self.context(batch["his_obs"], batch["his_action"]).float()
+        labels = batch["embodiment_id"].long()
+        if trains_on_unseen(self.cfg, self.num_embodiments):
+            _, _, safe, w = seen_embodiment_ce(logits, labels, self.num_embodiments)
+            return self.cfg.method.beta * r_ce(logits, safe, self.cfg.method.r_ce_constant) * w, {}
+        return self.cfg.method.beta * r_ce(logits, labels, self.cfg.method.r_ce_constant), {}

@@ -48,6 +48,7 @@ from .explore_state import ExplorationState
 
 from ..backbones.dreamer.nets import ConvEncoder, preprocess_image
 from .urlb import ExplorationBaseline, ReplayRewardHead, RunningMoments, orthogonal_init, relu_mlp, units_or
+from ..backbones.ppo.method import RolloutMethod
 
 Tensor = torch.Tensor
 
@@ -171,3 +172,10 @@ class RNDState(ExplorationState):
 
     def after_update(self) -> None:
         self.err_moments.commit()   # the update's losses were finite
+
+
+# ---- the PPO adapter (backbone=ppo) -------------------------------------------------------------------
+
+class RNDPPO(RolloutMethod, RNDState):
+    """RND on PPO: RNDState's predictor, frozen target and normalised error on the rollout's states (the
+    states normalised by the whole rollout's statistics)."""

@@ -10,11 +10,13 @@ from typing import Any, Optional
 
 from .config import ACTIVATIONS, INTRINSIC_MODES, MU_ACTIVATIONS, SCHEDULES, TIMEOUT_BOOTSTRAP
 
-POSITIVE_INT = ("num_envs", "steps_per_env", "epochs", "mini_batches")
-POSITIVE = ("clip", "lr", "desired_kl", "max_grad_norm", "init_std")
-NONNEGATIVE = ("value_coef", "entropy_coef", "min_std", "intrinsic_scale")
+POSITIVE_INT = ("num_envs", "steps_per_env", "epochs", "mini_batches", "terrain_levels", "terrain_tracks",
+                "method_hidden", "method_epochs", "peac_history", "peac_hidden")
+POSITIVE = ("clip", "lr", "desired_kl", "max_grad_norm", "init_std", "method_lr")
+NONNEGATIVE = ("value_coef", "entropy_coef", "min_std", "intrinsic_scale", "nthread", "eval_steps")
 CHOICES = {"schedule": SCHEDULES, "activation": ACTIVATIONS, "mu_activation": MU_ACTIVATIONS,
-           "timeout_bootstrap": TIMEOUT_BOOTSTRAP, "intrinsic_mode": INTRINSIC_MODES}
+           "timeout_bootstrap": TIMEOUT_BOOTSTRAP, "intrinsic_mode": INTRINSIC_MODES,
+           "obs": ("proprio", "oracle"), "reward": ("reference", "shaped")}
 
 
 def check_ppo(ppo: Any) -> Optional[str]:
@@ -45,4 +47,19 @@ def check_ppo(ppo: Any) -> Optional[str]:
 
 
 def check_config(cfg: Any) -> Optional[str]:
-    return check_ppo(cfg.ppo)
+    """check_ppo, then the suite: PPO steps the batched A1 env (envs/a1_batch.py), which only A1 suites have."""
+    problem = check_ppo(cfg.ppo)
+    if problem:
+        return problem
+    import envs
+
+    try:
+        suite = envs.get_suite(cfg.env.suite)
+    except ValueError:
+        return None          # an unknown suite: the run checks name the valid ones
+    if suite.kind != "a1":
+        a1 = ", ".join(n for n, s in envs.SUITES.items() if s.kind == "a1")
+        pixels = "" if "state" in suite.observations else " serving pixels only (PPO learns from states)"
+        return (f"backbone=ppo steps the batched A1 env and runs the A1 suites only ({a1}); "
+                f"suite {suite.name} is a {suite.kind} suite{pixels}")
+    return None

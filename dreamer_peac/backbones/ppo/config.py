@@ -63,3 +63,19 @@ class PPOConfig:
     intrinsic_mode: str = "replace"  # replace: r = scale * r_int (reward-free pre-training) | add: r = r_ext
                                      # + scale * r_int (rsl-rl-lib's RND extension adds, extensions/rnd.py)
     intrinsic_scale: float = 1.0
+    # the batched env (envs/a1_batch.py A1BatchEnv; backbones/ppo/vec_env.py builds it from a config)
+    obs: str = "proprio"             # proprio: the reference's 48 proprioceptive values | oracle: + its
+                                     # simulator-only parts (81)
+    reward: str = "reference"        # reference: the reference's terms x scale x dt | shaped: the gymnasium env's
+    domain_rand: bool = True         # friction, added mass, CoM, motor strength (the reference's ranges)
+    terrain_levels: int = 20         # the reference's grid of difficulty levels x tracks (terrain rows x cols)
+    terrain_tracks: int = 50
+    nthread: int = 0                 # physics threads of mujoco.rollout; 0 = the CPU count
+    eval_steps: int = 0              # evaluation episode length in control steps; 0 = env.episode_frames
+    # the methods on PPO (dreamer_peac/methods/*.py, their PPO adapters); the paper gives their sizes for
+    # PEAC alone
+    method_hidden: int = 256         # ICM / RND / LBS width (not in the paper: the policy's first width / 2)
+    method_lr: float = 1e-4          # their Adam and the discriminator's (the paper's PPO learning rate)
+    method_epochs: int = 1           # passes of a method's own update over each rollout
+    peac_history: int = 24           # the paper: the last 24 (state, action) pairs
+    peac_hidden: int = 128           # the paper: GRU S + A -> 128
