@@ -40,6 +40,7 @@ import torch
 
 import harness  # noqa: F401  (the repository on sys.path)
 from harness import ceurl_image
+from harness.limit import add_allocator_option, apply_allocator, report_limit
 from harness.machine import cpu_model, load_average
 from harness.scripts import run_script, take_option
 from harness.timing import interleaved, warm_up
@@ -206,7 +207,10 @@ def main(argv=None):
     p.add_argument("--count-ops", action="store_true",
                    help="instead of timing: count the top-level aten ops of one update outside compiled "
                         "regions (count_ops), for the first precision, after --warmup updates")
+    p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate (CPU only)")
+    add_allocator_option(p)
     args = p.parse_args(argv)
+    apply_allocator(args.allocator)
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -256,17 +260,24 @@ def main(argv=None):
     print(f"cpu: {cpu_model()}; torch {torch.__version__}")
     print(f"device={device} preset={args.preset} batch={args.batch}x{args.length} threads={torch.get_num_threads()} "
           f"method={args.method} phase={args.phase} rounds={args.rounds} reps={args.reps} (interleaved)")
-    t = interleaved(sides, args.rounds, args.reps, sync=torch.cuda.synchronize if device.type == "cuda" else None)
+    t = interleaved(sides, args.rounds, args.reps, sync=torch.cuda.synchronize if device.type == "cuda" else None,
+                    faults=True)
     times, cpu = t.wall, t.cpu
-    print(f"{'side':<24} {'min ms':>9} {'median ms':>10} {'updates/s (min)':>16} {'CPU ms (min)':>13}")
+    print(f"{'side':<24} {'min ms':>9} {'median ms':>10} {'updates/s (min)':>16} {'CPU ms (min)':>13} "
+          f"{'faults/update':>14}")
     for name, ts in times.items():
-        print(f"{name:<24} {min(ts):9.1f} {statistics.median(ts):10.1f} {1000 / min(ts):16.3f} {min(cpu[name]):13.1f}")
+        print(f"{name:<24} {min(ts):9.1f} {statistics.median(ts):10.1f} {1000 / min(ts):16.3f} {min(cpu[name]):13.1f} "
+              f"{statistics.median(t.faults[name]):14.0f}")
     print(f"load average: {load_average()} (other jobs share these cores)")
     if device.type == "cuda":
         print(f"peak_cuda_memory_mb={torch.cuda.max_memory_allocated() / 2**20:.0f}")
     print(f"peak_rss_mb={resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
     for name, ts in times.items():
         print(f"full_update_ms[{name}]={min(ts):.1f}")
+    for name in times:
+        print(f"page_faults[{name}]={statistics.median(t.faults[name]):.0f}")
+    if device.type == "cpu" and not args.no_flops:
+        report_limit(sides, {n: min(ts) for n, ts in times.items()}, torch.get_num_threads())
     if args.official:
         ref = min(times["official[fp32]"])
         for name, ts in times.items():

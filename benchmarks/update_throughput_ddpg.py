@@ -3,6 +3,7 @@
     python benchmarks/update_throughput_ddpg.py --official /path/to/CEURL/DMC_state --rounds 2
     python benchmarks/update_throughput_ddpg.py --official /path/to/CEURL/DMC_state --smoke   # tiny sizes
     python benchmarks/update_throughput_ddpg.py --profile 10      # torch.profiler top ops of our PEAC update
+    python benchmarks/update_throughput_ddpg.py --size cpu --allocator tuned   # width 256, batch 256, tuned malloc
 
 Paper size (configs/agent/ddpg.yaml, peac.yaml): width 1024, batch 1024, walker states (24 dims), 6
 actions, 5 embodiments, PEAC history 10; fp32 on CPU, one thread (--threads to change), both sides in
@@ -16,7 +17,10 @@ Timing is INTERLEAVED: each round runs every side `--reps` times, the order rota
 a drifting machine (other jobs on shared cores) slows every side alike. A side's figure is its fastest
 update (the least disturbed); the median and the process CPU time are printed too. The ratio is
 official / ours (> 1: ours is faster). Last lines, machine-readable: `update_ms[<side>]=<min ms>` and
-`speedup[<method>]=<ratio>`.
+`speedup[<method>]=<ratio>`; per side also `cpu_ms[]` (fastest process CPU time), `page_faults[]` (median
+per update), `flops[]` and `gemm_fraction[]` (benchmarks/harness/limit.py: the update's FLOPs and its FLOP/s
+against this machine's fp32 GEMM rate, measured in the same run). `--allocator tuned` runs every side under
+dreamer-peac's train.allocator default (the default here, system, is malloc as Python starts).
 """
 from __future__ import annotations
 
@@ -29,10 +33,12 @@ import torch
 import harness  # noqa: F401  (the repository on sys.path)
 from harness import ceurl_state as O
 from harness import ddpg_parity as P
+from harness.limit import add_allocator_option, apply_allocator, report_limit
 from harness.machine import cpu_name, load_average
 from harness.timing import interleaved, warm_up
 
 SMOKE = P.Sizes(hidden=64, batch=64)
+CPU = P.Sizes(hidden=256, batch=256)          # configs/ddpg/preset/cpu.yaml
 
 
 def ours_update(method: str, s: P.Sizes) -> Callable[[], None]:
@@ -65,12 +71,17 @@ def main(argv=None) -> Dict[str, float]:
     p.add_argument("--reps", type=int, default=1, help="timed updates per side per round")
     p.add_argument("--warmup", type=int, default=1, help="untimed updates per side first")
     p.add_argument("--smoke", action="store_true", help=f"tiny sizes (width {SMOKE.hidden}, batch {SMOKE.batch})")
+    p.add_argument("--size", default="paper", choices=["paper", "cpu"],
+                   help="paper: width 1024, batch 1024; cpu: width 256, batch 256 (configs/ddpg/preset/cpu.yaml)")
+    p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--profile", type=int, default=0, metavar="TOP",
                    help="instead of timing: profile one of our PEAC updates, print the TOP ops")
+    add_allocator_option(p)
     args = p.parse_args(argv)
+    apply_allocator(args.allocator)
     torch.set_num_threads(args.threads)
-    s = SMOKE if args.smoke else P.PAPER
+    s = SMOKE if args.smoke else (CPU if args.size == "cpu" else P.PAPER)
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in ("ddpg", "peac")]
     if bad or not methods:
@@ -88,16 +99,23 @@ def main(argv=None) -> Dict[str, float]:
             sides[f"official/{m}"] = official_update(off, m, s)
     warm_up(sides, args.warmup, quiet=True)
     print(f"rounds={args.rounds} reps={args.reps} (interleaved)")
-    t = interleaved(sides, args.rounds, args.reps)
+    t = interleaved(sides, args.rounds, args.reps, faults=True)
     wall, cpu = t.wall, t.cpu
-    print(f"{'side':<16} {'min ms':>9} {'median ms':>10} {'CPU ms (min)':>13}")
+    print(f"{'side':<16} {'min ms':>9} {'median ms':>10} {'CPU ms (min)':>13} {'CPU ms (median)':>16} "
+          f"{'faults/update':>14}")
     for n in sides:
-        print(f"{n:<16} {min(wall[n]):9.1f} {statistics.median(wall[n]):10.1f} {min(cpu[n]):13.1f}")
+        print(f"{n:<16} {min(wall[n]):9.1f} {statistics.median(wall[n]):10.1f} {min(cpu[n]):13.1f} "
+              f"{statistics.median(cpu[n]):16.1f} {statistics.median(t.faults[n]):14.0f}")
     print(f"load average: {load_average()} (other jobs share these cores)")
     out = {}
     for n in sides:
         out[f"update_ms[{n}]"] = min(wall[n])
         print(f"update_ms[{n}]={min(wall[n]):.1f}")
+    for n in sides:
+        print(f"cpu_ms[{n}]={min(cpu[n]):.1f}")
+        print(f"page_faults[{n}]={statistics.median(t.faults[n]):.0f}")
+    if not args.no_flops:
+        out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads))
     if off is not None:
         for m in methods:
             ratio = min(wall[f"official/{m}"]) / min(wall[f"ours/{m}"])

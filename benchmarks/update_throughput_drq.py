@@ -22,7 +22,11 @@ Timing is INTERLEAVED: each round runs every side `--reps` times, the order rota
 drifting machine (other jobs on shared cores) slows every side alike. Printed per side: the median and the
 fastest wall-clock ms per update, and the fastest process CPU ms. Ratios: rlvigen / ours (> 1: ours is
 faster) and ours/peac / ours/drq (PEAC's cost on top of DrQ). Last lines, machine-readable:
-`update_ms[<side>]=<median ms>`, `speedup[drq]=<rlvigen median / ours median>`, `peac_cost=<ratio>`.
+`update_ms[<side>]=<median ms>`, `speedup[drq]=<rlvigen median / ours median>`, `peac_cost=<ratio>`; per
+side also `cpu_ms[]` (fastest process CPU time), `page_faults[]` (median per update), `flops[]` and
+`gemm_fraction[]` (benchmarks/harness/limit.py: FLOPs per update and its FLOP/s, on the fastest update,
+against this machine's fp32 GEMM rate measured in the same run). `--allocator tuned` runs every side under
+dreamer-peac's train.allocator default (the default here, system, is malloc as Python starts).
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ import torch
 
 import harness  # noqa: F401  (the repository on sys.path)
 from harness import rlvigen as P
+from harness.limit import add_allocator_option, apply_allocator, report_limit
 from harness.machine import cpu_model, load_average
 from harness.timing import interleaved, warm_up
 
@@ -78,7 +83,10 @@ def main(argv=None) -> Dict[str, float]:
     p.add_argument("--warmup", type=int, default=1, help="untimed updates per side first")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--smoke", action="store_true", help="width 32, batch 4, one round")
+    p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate")
+    add_allocator_option(p)
     args = p.parse_args(argv)
+    apply_allocator(args.allocator)
     torch.set_num_threads(args.threads)
     s = SIZES["smoke" if args.smoke else args.size]
     rounds = 1 if args.smoke else args.rounds
@@ -99,17 +107,22 @@ def main(argv=None) -> Dict[str, float]:
         sides["ours/peac"] = ours_update(s, "peac")
     warm_up(sides, args.warmup)
     print(f"rounds={rounds} reps={args.reps} (interleaved)")
-    t = interleaved(sides, rounds, args.reps)
+    t = interleaved(sides, rounds, args.reps, faults=True)
     wall, cpu = t.wall, t.cpu
-    print(f"{'side':<14} {'median ms':>10} {'min ms':>9} {'CPU median ms':>14} {'CPU min ms':>11}")
+    print(f"{'side':<14} {'median ms':>10} {'min ms':>9} {'CPU median ms':>14} {'CPU min ms':>11} {'faults/update':>14}")
     for n in sides:
         print(f"{n:<14} {statistics.median(wall[n]):10.1f} {min(wall[n]):9.1f} {statistics.median(cpu[n]):14.1f} "
-              f"{min(cpu[n]):11.1f}")
+              f"{min(cpu[n]):11.1f} {statistics.median(t.faults[n]):14.0f}")
     print(f"load average: {load_average()} (other jobs share these cores)")
     out: Dict[str, float] = {}
     for n in sides:
         out[f"update_ms[{n}]"] = statistics.median(wall[n])
         print(f"update_ms[{n}]={statistics.median(wall[n]):.1f}")
+    for n in sides:
+        print(f"cpu_ms[{n}]={min(cpu[n]):.1f}")
+        print(f"page_faults[{n}]={statistics.median(t.faults[n]):.0f}")
+    if not args.no_flops:
+        out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads))
     med = {n: statistics.median(wall[n]) for n in sides}
     cmed = {n: statistics.median(cpu[n]) for n in sides}
     for key, (a, b) in (("speedup[drq]", ("rlvigen/drq", "ours/drq")), ("peac_cost", ("ours/peac", "ours/drq"))):
