@@ -22,6 +22,11 @@ This module is the bottom floor of backbones/: it imports no backbone, no method
     agent.features(batch)             latent features for t-SNE (B,T,F)
     agent.updates, agent.precision    the update count; "fp32" | "bf16" | "fp16"
 
+An on-policy backbone whose registry row has `vector_env` (backbones/ppo) is driven by trainer.OnPolicyRun:
+it steps that batched env, and its agent adds `record(obs, out, reward, done, time_out, terminal_obs,
+next_obs, embodiment_id)` (one step of the N envs into its rollout); `ready(None)` / `batches(None, ...)`
+then mean "the rollout is full" / "that rollout", and `state_dict` holds the rollout so far.
+
 A backbone's method table is a plain {method name: class} dict (`method_table` below builds one and
 refuses two classes of one name); `make_method` builds the configured method from it.
 `module_mismatches` compares the modules a hand-over copies with a snapshot's tensors (the fine-tuning check
