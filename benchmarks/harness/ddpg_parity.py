@@ -65,9 +65,12 @@ def our_agent(name: str, phase: str, s: Sizes, extra: Sequence[str] = (), histor
 
 
 def build_ours(method: str, s: Sizes, extra: Sequence[str] = ()) -> DDPGAgent:
-    """ddpg (phase train), peac (pretrain), peac_finetune."""
+    """ddpg (phase train), peac (pretrain), peac_finetune (with method.finetune_disc=train: the official
+    keeps training the fresh discriminator, so the two are compared with it training)."""
     name, phase = {"ddpg": ("ddpg", "train"), "peac": ("peac", "pretrain"),
                    "peac_finetune": ("peac", "finetune")}[method]
+    if method == "peac_finetune":
+        extra = ["method.finetune_disc=train", *extra]
     return our_agent(name, phase, s, extra)
 
 
