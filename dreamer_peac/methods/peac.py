@@ -185,12 +185,11 @@ class PEACState(StateMethod):
 
     @property
     def train_in_finetune(self) -> bool:
-        """Whether the fresh q(e | h) trains when fine-tuning: method.finetune_disc=train on DDPG / DrQ (the
+        """Whether the fresh q(e | h) trains when fine-tuning (this adapter runs on DDPG and DrQ; the PPO
+        adapter decides for itself): method.finetune_disc=train (the
         official keeps training it, unused, CEURL peac.py:112-113), not by default (off: the same batches,
         history windows included, without its cost)."""
-        if self.cfg.backbone in ("ddpg", "drq"):
-            return self.cfg.method.finetune_disc == "train"
-        return True
+        return self.cfg.method.finetune_disc == "train"
 
     def __init__(self, cfg, obs_dim, act_dim, num_embodiments):
         super().__init__(cfg, obs_dim, act_dim, num_embodiments)
