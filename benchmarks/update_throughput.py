@@ -277,7 +277,8 @@ def main(argv=None):
     for name in times:
         print(f"page_faults[{name}]={statistics.median(t.faults[name]):.0f}")
     if device.type == "cpu" and not args.no_flops:
-        report_limit(sides, {n: min(ts) for n, ts in times.items()}, torch.get_num_threads())
+        report_limit(sides, {n: min(ts) for n, ts in times.items()}, torch.get_num_threads(),
+                     {n: min(cpu[n]) for n in times})
     if args.official:
         ref = min(times["official[fp32]"])
         for name, ts in times.items():

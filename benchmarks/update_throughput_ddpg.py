@@ -115,7 +115,8 @@ def main(argv=None) -> Dict[str, float]:
         print(f"cpu_ms[{n}]={min(cpu[n]):.1f}")
         print(f"page_faults[{n}]={statistics.median(t.faults[n]):.0f}")
     if not args.no_flops:
-        out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads))
+        out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads,
+                                {n: min(cpu[n]) for n in sides}))
     if off is not None:
         for m in methods:
             ratio = min(wall[f"official/{m}"]) / min(wall[f"ours/{m}"])

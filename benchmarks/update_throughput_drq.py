@@ -122,7 +122,8 @@ def main(argv=None) -> Dict[str, float]:
         print(f"cpu_ms[{n}]={min(cpu[n]):.1f}")
         print(f"page_faults[{n}]={statistics.median(t.faults[n]):.0f}")
     if not args.no_flops:
-        out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads))
+        out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads,
+                                {n: min(cpu[n]) for n in sides}))
     med = {n: statistics.median(wall[n]) for n in sides}
     cmed = {n: statistics.median(cpu[n]) for n in sides}
     for key, (a, b) in (("speedup[drq]", ("rlvigen/drq", "ours/drq")), ("peac_cost", ("ours/peac", "ours/drq"))):

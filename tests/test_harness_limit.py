@@ -24,3 +24,5 @@ def test_gemm_rate_and_lines():
     assert "40.0 GFLOP/s" in lines[0]
     assert "20.0 GFLOP/s" in lines[1] and "50.0% of the GEMM rate" in lines[1]
     assert "gemm_fraction[ours]=0.500" in lines
+    both = limit_lines({"ours": 2 * 10**9}, {"ours": 100.0}, 40e9, 1, {"ours": 50.0}, 50e9)
+    assert "80.0% by CPU time" in both[1] and "gemm_fraction_cpu[ours]=0.800" in both

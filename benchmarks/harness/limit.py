@@ -6,20 +6,23 @@
   matmuls, convolutions and their backward passes; the element-wise ops, the optimiser and the losses are
   not counted, so the fraction below is that of the GEMM-like arithmetic).
 - `limit_lines`: per side, GFLOP per update and the achieved FLOP/s (FLOPs / the side's fastest update)
-  as a fraction of the measured GEMM rate.
+  as a fraction of the measured GEMM rate; also by process CPU time (FLOPs / the least CPU time against
+  the GEMM's FLOPs per CPU second), the figure a loaded machine disturbs less.
 - `add_allocator_option` / `apply_allocator`: `--allocator system|tuned`, dreamer_peac.allocator applied to
   the whole benchmark process, so every side (ours and the official) runs under the same malloc setting.
 """
 from __future__ import annotations
 
 import time
-from typing import Callable, Dict, List, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 import torch
 
 
-def gemm_rate(n: int = 2048, threads: int = 1, calls: int = 5) -> float:
-    """fp32 FLOP/s of an n x n x n torch.mm on `threads` threads (the fastest of `calls`)."""
+def gemm_rates(n: int = 2048, threads: int = 1, calls: int = 5) -> Dict[str, float]:
+    """fp32 FLOP/s of an n x n x n torch.mm on `threads` threads, the fastest of `calls`, by the wall clock
+    and by the process CPU time ({"wall": ..., "cpu": ...}; on a loaded machine the CPU figure is the
+    steadier one, as it leaves out the time the process waits for a core)."""
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -27,14 +30,20 @@ def gemm_rate(n: int = 2048, threads: int = 1, calls: int = 5) -> float:
         a, b = torch.randn(n, n, generator=g), torch.randn(n, n, generator=g)
         out = torch.empty(n, n)
         torch.mm(a, b, out=out)                                   # warm-up
-        best = float("inf")
+        wall = cpu = float("inf")
         for _ in range(calls):
-            t = time.perf_counter()
+            w, c = time.perf_counter(), time.process_time()
             torch.mm(a, b, out=out)
-            best = min(best, time.perf_counter() - t)
+            wall, cpu = min(wall, time.perf_counter() - w), min(cpu, time.process_time() - c)
     finally:
         torch.set_num_threads(before)
-    return 2.0 * n ** 3 / best
+    flops = 2.0 * n ** 3
+    return {"wall": flops / wall, "cpu": flops / max(cpu, 1e-9)}
+
+
+def gemm_rate(n: int = 2048, threads: int = 1, calls: int = 5) -> float:
+    """fp32 FLOP/s of an n x n x n torch.mm by the wall clock (`gemm_rates`)."""
+    return gemm_rates(n, threads, calls)["wall"]
 
 
 def update_flops(fn: Callable[[], object]) -> int:
@@ -46,30 +55,42 @@ def update_flops(fn: Callable[[], object]) -> int:
     return int(counter.get_total_flops())
 
 
-def limit_lines(flops: Dict[str, int], best_ms: Dict[str, float], rate: float, threads: int) -> List[str]:
-    """Printable lines: the GEMM rate, then per side GFLOP/update, GFLOP/s and the fraction of the rate;
-    the machine-readable `flops[<side>]=` and `gemm_fraction[<side>]=` last."""
-    lines = [f"fp32 GEMM rate (2048^3 torch.mm, {threads} thread{'s' if threads != 1 else ''}, fastest of 5): "
-             f"{rate / 1e9:.1f} GFLOP/s"]
+def limit_lines(flops: Dict[str, int], best_ms: Dict[str, float], rate: float, threads: int,
+                best_cpu_ms: Optional[Dict[str, float]] = None, cpu_rate: Optional[float] = None) -> List[str]:
+    """Printable lines: the GEMM rate, then per side GFLOP/update, GFLOP/s and the fraction of the rate
+    (wall: the fastest update against the wall-clock rate; cpu, when given: the least process CPU time
+    against the CPU-time rate); the machine-readable `flops[<side>]=`, `gemm_fraction[<side>]=` (wall) and
+    `gemm_fraction_cpu[<side>]=` last."""
+    s = "s" if threads != 1 else ""
+    lines = [f"fp32 GEMM rate (2048^3 torch.mm, {threads} thread{s}, fastest of 5): {rate / 1e9:.1f} GFLOP/s wall"
+             + (f", {cpu_rate / 1e9:.1f} GFLOP/s per CPU second" if cpu_rate else "")]
+    frac = {n: f / (best_ms[n] / 1000) / rate for n, f in flops.items()}
+    frac_cpu = ({n: f / (best_cpu_ms[n] / 1000) / cpu_rate for n, f in flops.items()}
+                if best_cpu_ms and cpu_rate else {})
     for n, f in flops.items():
         achieved = f / (best_ms[n] / 1000)
-        lines.append(f"{n:<16} {f / 1e9:8.2f} GFLOP/update  {achieved / 1e9:7.1f} GFLOP/s  "
-                     f"{100 * achieved / rate:5.1f}% of the GEMM rate (fastest update)")
+        line = (f"{n:<16} {f / 1e9:8.2f} GFLOP/update  {achieved / 1e9:7.1f} GFLOP/s  "
+                f"{100 * frac[n]:5.1f}% of the GEMM rate (fastest update)")
+        if n in frac_cpu:
+            line += f", {100 * frac_cpu[n]:5.1f}% by CPU time"
+        lines.append(line)
     for n, f in flops.items():
         lines.append(f"flops[{n}]={f}")
-        lines.append(f"gemm_fraction[{n}]={f / (best_ms[n] / 1000) / rate:.3f}")
+        lines.append(f"gemm_fraction[{n}]={frac[n]:.3f}")
+        if n in frac_cpu:
+            lines.append(f"gemm_fraction_cpu[{n}]={frac_cpu[n]:.3f}")
     return lines
 
 
 def report_limit(sides: Dict[str, Callable[[], object]], best_ms: Dict[str, float], threads: int,
-                 names: Sequence[str] = ()) -> Dict[str, float]:
+                 best_cpu_ms: Optional[Dict[str, float]] = None, names: Sequence[str] = ()) -> Dict[str, float]:
     """Count each side's FLOPs (one more call each, after the timing), measure the GEMM rate, print
-    `limit_lines`. -> {gemm_fraction[<side>]: fraction}."""
+    `limit_lines`. -> {gemm_fraction[<side>]: fraction (wall)}."""
     flops = {n: update_flops(sides[n]) for n in (names or sides)}
-    rate = gemm_rate(threads=threads)
-    for line in limit_lines(flops, best_ms, rate, threads):
+    rates = gemm_rates(threads=threads)
+    for line in limit_lines(flops, best_ms, rates["wall"], threads, best_cpu_ms, rates["cpu"]):
         print(line, flush=True)
-    return {f"gemm_fraction[{n}]": f / (best_ms[n] / 1000) / rate for n, f in flops.items()}
+    return {f"gemm_fraction[{n}]": f / (best_ms[n] / 1000) / rates["wall"] for n, f in flops.items()}
 
 
 def add_allocator_option(parser) -> None:
