@@ -397,14 +397,10 @@ class Replay:
             ep = np.searchsorted(cum, r, side="right")
             first = starts[ep] + r - (cum[ep] - counts[ep])                       # (B,) window starts
             arr = self._arrays
-            if k == 1:
-                obs = arr[obs_key]
-                out = {"obs": np.asarray(obs[first + H]), "next_obs": np.asarray(obs[first + H + nstep])}
-            else:
-                stacks = _distinct_stacks(arr[obs_key], first, starts[ep], k, H, nstep)
-                out = {"obs": stacks["obs"], "next_obs": stacks["next_obs"]}
-            out.update(action=np.asarray(arr["action"][first + H + 1]),
-                       embodiment_id=np.asarray(arr["embodiment_id"][first + H + 1]))
+            obs = arr[obs_key] if k == 1 else _Stacked(arr[obs_key], starts[ep], k)
+            out = {"obs": np.asarray(obs[first + H]), "next_obs": np.asarray(obs[first + H + nstep]),
+                   "action": np.asarray(arr["action"][first + H + 1]),
+                   "embodiment_id": np.asarray(arr["embodiment_id"][first + H + 1])}
             steps = first[:, None] + H + 1 + np.arange(nstep)[None, :]            # (B,n) the n rewarded steps
             term = (np.asarray(arr["is_terminal"][steps]) if "is_terminal" in arr
                     else np.zeros(steps.shape, bool))
@@ -418,7 +414,7 @@ class Replay:
                 out[key] = np.asarray(arr[key][first + H])
             if H:
                 hist = first[:, None] + np.arange(H)[None, :]                      # (B,H)
-                out["his_obs"] = np.asarray(obs[hist]) if k == 1 else stacks["his_obs"]
+                out["his_obs"] = np.asarray(obs[hist])
                 out["his_action"] = np.asarray(arr["action"][hist + 1])
         return out
 
@@ -515,27 +511,20 @@ class Replay:
 # ----------------------------------------------------------------------------------------------
 # Background sampling
 # ----------------------------------------------------------------------------------------------
-def _distinct_stacks(frames: np.ndarray, first: np.ndarray, episode_start: np.ndarray, k: int, history: int,
-                     nstep: int) -> Dict[str, np.ndarray]:
-    """The stacked obs, next_obs and (history > 0) his_obs of windows starting at `first` (B,), reading each
-    distinct frame of a window from the store once: the stacks of one window overlap (k = 3, n = 1: 4
-    distinct frames of 6; with a history of 10: 14 of 36). Window positions p = 0 .. H+n+k-1 stand for the
-    steps first - (k-1) + p, each clamped to its episode's start; the stack of step first + q holds
-    positions q .. q+k-1, oldest frame first."""
-    back = np.arange(k)
-    needed = {"obs": history + back, "next_obs": history + nstep + back}
-    if history:
-        needed["his_obs"] = np.arange(history)[:, None] + back                      # (H,k)
-    used = np.unique(np.concatenate([v.ravel() for v in needed.values()]))          # distinct positions
-    rows = np.maximum(first[:, None] - (k - 1) + used[None, :], episode_start[:, None])
-    read = np.asarray(frames[rows])                                                  # (B,U,C,H,W): one read
-    where = np.empty(history + nstep + k, np.int64)
-    where[used] = np.arange(len(used))
-    out = {}
-    for key, pos in needed.items():
-        st = read[:, where[pos]]                                                     # (B,[H,]k,C,H,W)
-        out[key] = st.reshape(st.shape[:pos.ndim] + (-1,) + st.shape[pos.ndim + 2:])
-    return out
+class _Stacked:
+    """obs[idx] with frame stacking: idx (B,) or (B,H) absolute step indices of rows whose episodes start at
+    `episode_start` (B,) -> (..., k*C, H, W), the frames t-k+1 .. t (oldest first) clamped to the start."""
+
+    def __init__(self, frames: np.ndarray, episode_start: np.ndarray, k: int):
+        self.frames, self.start, self.k = frames, episode_start, k
+
+    def __getitem__(self, idx: np.ndarray) -> np.ndarray:
+        idx = np.asarray(idx)
+        start = self.start.reshape(self.start.shape + (1,) * (idx.ndim - 1))
+        back = np.arange(self.k - 1, -1, -1)                                   # k-1 .. 0
+        rows = np.maximum(idx[..., None] - back, start[..., None])            # (..., k)
+        out = np.asarray(self.frames[rows])                                    # (..., k, C, H, W)
+        return out.reshape(out.shape[:idx.ndim] + (-1,) + out.shape[idx.ndim + 2:])
 
 
 class Prefetcher(Iterator):
