@@ -144,7 +144,7 @@ class MethodConfig:
     meta_lr: float = 8e-5
     r_ce_constant: bool = False      # True: R_CE = log p(e) - log q(e|.) as the paper writes it; the official
                                      # code drops the constant log p(e) = -log N (CEURL agent/peac.py)
-    finetune_disc: str = "off"       # PEAC on DDPG / DrQ when fine-tuning: "off" (its fresh q(e | h) is not
+    finetune_disc: str = "frozen"    # PEAC on DDPG / DrQ when fine-tuning: "frozen" (its fresh q(e | h) is not
                                      # trained: nothing reads it; the batches keep their history windows) |
                                      # "train" (the official: it keeps training, unused, CEURL peac.py:112-113)
     diayn_units: int = 0             # plain DIAYN discriminator width; 0 = the feature size (official:
@@ -460,7 +460,7 @@ def validate(cfg: Config) -> None:
         "train.precision": ("auto", "fp32", "bf16", "fp16"),
         "train.seed_actions": ("auto", "random", "policy"),
         "train.allocator": ("tuned", "system"),
-        "method.finetune_disc": ("off", "train"),
+        "method.finetune_disc": ("frozen", "train"),
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
         "model.decoder.out_act": ("elu", "linear"),
         "method.diayn_finetune": ("auto", "regress", "meta"),

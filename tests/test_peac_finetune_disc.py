@@ -45,7 +45,7 @@ def updated(ag):
 @pytest.mark.parametrize("backbone", ["ddpg", "drq"])
 def test_off_by_default_train_as_the_official(backbone):
     off, on = agent(backbone), agent(backbone, "train")
-    assert off.cfg.method.finetune_disc == "off"
+    assert off.cfg.method.finetune_disc == "frozen"
     assert off._sample_args()["history"] == on._sample_args()["history"] == H   # the batches are unchanged
     moved_off, m_off = updated(off)
     moved_on, m_on = updated(on)
@@ -61,5 +61,7 @@ def test_pretraining_trains_it_and_bad_values_fail():
     torch.manual_seed(0)
     ag = make_agent(load_config(words), {"state": ((5,), np.float32)}, A, N, "cpu")
     assert ag.method.trains_now
+    words = ["backbone=ddpg", "method=peac", "phase=finetune", "snapshot=x"]
+    assert load_config(words + ["method.finetune_disc=frozen"]).method.finetune_disc == "frozen"   # a word, as typed
     with pytest.raises(ConfigError, match="finetune_disc"):
         load_config(["backbone=ddpg", "method=peac", "method.finetune_disc=maybe"])

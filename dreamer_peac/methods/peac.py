@@ -187,7 +187,7 @@ class PEACState(StateMethod):
     def train_in_finetune(self) -> bool:
         """Whether the fresh q(e | h) trains when fine-tuning (this adapter runs on DDPG and DrQ; the PPO
         adapter decides for itself): method.finetune_disc=train (the
-        official keeps training it, unused, CEURL peac.py:112-113), not by default (off: the same batches,
+        official keeps training it, unused, CEURL peac.py:112-113), not by default (frozen: the same batches,
         history windows included, without its cost)."""
         return self.cfg.method.finetune_disc == "train"
 
