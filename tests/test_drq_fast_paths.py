@@ -1,6 +1,6 @@
 """The DrQ update's fast paths give the numbers of the plain ones, bit for bit on the CPU: the random shift as
 one gather on the uint8 frames (against the float pad and two gathers it replaced, kept here as
-`_reference_shift`), and the two next-obs views in one no-grad encoder call."""
+`_reference_shift`)."""
 import numpy as np
 import pytest
 import torch
@@ -65,7 +65,6 @@ def run_updates(words, size, b, old, monkeypatch, updates=2):
     with monkeypatch.context() as mp:
         if old:
             mp.setattr(drq_agent, "random_shift", _reference_shift)
-            mp.setattr(drq_agent.DrQAgent, "_batched_no_grad", False)
         ag = agent(words, size)
         for u in range(updates):
             torch.manual_seed(100 + u)

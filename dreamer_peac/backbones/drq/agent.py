@@ -63,9 +63,6 @@ def sample_with_logp(dist, eps: Tensor) -> Tuple[Tensor, Tensor]:
 
 class DrQAgent(DDPGAgent):
     backbone = "drq"
-    # the two next-obs views through the encoder in one no-grad call: bit-equal on the CPU to one call per
-    # view (tests/test_drq_fast_paths.py); the actor and target critic stay one call per view (not bit-equal)
-    _batched_no_grad = True
 
     def __init__(self, cfg, obs_spec: Dict[str, Tuple[tuple, Any]], act_dim: int, num_embodiments: int, device):
         self.cfg = cfg
@@ -190,10 +187,7 @@ class DrQAgent(DDPGAgent):
             feats["obs"] = feats["obs"].detach()   # the reward reads them without a graph
         f, f_aug = self.encoder(obs), self.encoder(obs_aug)
         with torch.no_grad():
-            if self._batched_no_grad:   # both next-obs views in one encoder call (per sample, the same numbers)
-                f_next, f_next_aug = self.encoder(torch.cat([next_obs, next_aug])).chunk(2)
-            else:
-                f_next, f_next_aug = self.encoder(next_obs), self.encoder(next_aug)
+            f_next, f_next_aug = self.encoder(next_obs), self.encoder(next_aug)
         if m.trains_now and not m.encoder_grad:   # the encoder stays as it is: the critic's encodings, detached
             feats = self._method_inputs(batch, f_aug.detach(), f_next_aug)
             reward = self.step_method(feats, metrics, checks)
@@ -210,8 +204,8 @@ class DrQAgent(DDPGAgent):
         alpha = self.alpha()
         with torch.no_grad():
             ys = []
-            # one actor and target-critic call per view: batched, the policy's log, exp and tanh and the
-            # small GEMMs are not bit-equal (the vector loops split 2B x A elements otherwise than B x A)
+            # one call per view (docs/performance.md, issue 31): batched, the policy's log, exp and tanh and the
+            # small critic GEMMs are not bit-equal, and the batched encoder call measured no faster
             for view, eps in ((f_next, n["eps_next"]), (f_next_aug, n["eps_next_aug"])):
                 a_next, logp = sample_with_logp(self.actor(view), eps)
                 tq1, tq2 = self.critic_target(view, a_next)
