@@ -432,3 +432,19 @@ def test_reward_options_and_bad_inputs():
         A1BatchEnv("walker_mass", "run", num_envs=2)
     with pytest.raises(ValueError, match="num_envs"):
         make("run", n=0)
+
+
+def test_one_robot_for_both_envs():
+    """The gymnasium env and the batched env build the same robot (envs.a1.build_spec): same actuator
+    laws (the failed joint's zeroed), joint ranges, masses without randomisation, integrator and step."""
+    from envs import make_env
+    gym = make_env("a1_disabled", "run", 4, seed=0, pixels=False, obs_state=True)
+    env = make("run", n=1, embodiments=[4], domain_rand=False)
+    a, b = gym.model, env.models[0]
+    for field in ("actuator_gainprm", "actuator_biasprm", "actuator_forcelimited", "jnt_range",
+                  "dof_armature", "dof_damping", "body_mass", "body_ipos"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    assert a.opt.timestep == b.opt.timestep == 0.005 and a.opt.integrator == b.opt.integrator
+    assert np.all(a.actuator_gainprm[4] == 0) and np.all(a.actuator_biasprm[4] == 0)
+    gym.close()
+    env.close()
