@@ -43,7 +43,7 @@ Observations: ``image`` (3, S, S) uint8 from the ``track`` camera; ``embodiment_
 ``obs_state=True`` also ``state`` float32 (45,): joint positions minus HOME (12), joint velocities
 (12), gravity in the trunk frame (3), trunk linear and angular velocity in the trunk frame (3 + 3),
 the previous action (12). The failed joint is not in the observation. (The batched env observes the
-reference's 48 proprioceptive values instead, :func:`envs.a1_batch`.)
+reference's 48 proprioceptive values instead, :mod:`envs.a1_batch`.)
 
 Terrain: the task's own (:data:`envs.a1_tasks.TERRAINS`, the box layouts of the Dreamer suites);
 ``reward_free=True`` (pre-training) uses the pre-training terrain, flat ground with random steps, bars
