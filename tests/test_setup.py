@@ -253,7 +253,11 @@ def test_offline_bundle_small_scale(test_user):
         # the .deb also unpacks without dpkg (scripts/bundle.py unpack-deb), to the same files
         alt = work / "alt"
         bundle.unpack_deb(b / manifest["debs"][0]["file"], alt)
-        assert sorted(p.name for p in alt.rglob("*.so*")) == sorted(p.name for p in lib.rglob("*.so*"))
+        unpacked = {p.name: p for p in lib.rglob("*.so*")}
+        assert {p.name for p in alt.rglob("*.so*")} <= set(unpacked)
+        # beside the .deb's files, setup.sh adds the unversioned names (libGLdispatch.so -> libGLdispatch.so.0)
+        extra = set(unpacked) - {p.name for p in alt.rglob("*.so*")}
+        assert extra == {"libGLdispatch.so"} and unpacked["libGLdispatch.so"].is_symlink(), extra
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
