@@ -157,7 +157,8 @@ def peac_disc_a1(args, root: Path, docs: Path) -> None:
     snaps = sorted({f for f in args.snapshots if f <= args.frames} | {args.frames})
     words = COMMON + ["method=peac", f"train.frames={args.frames}", f"train.snapshot_frames={snaps}",
                       "train.eval_every=0", f"train.log_every={per_iter * 5}", "seed=0", *args.set]
-    run = root / "peac_disc_a1"
+    name = "peac_disc_a1" + (f"-{args.tag}" if args.tag else "")
+    run = root / name
     t0c, t0w = time.process_time(), time.time()
     wall = 0.0 if args.analyse else train_run("pretrain", words, run)
     rows = []
@@ -171,13 +172,13 @@ def peac_disc_a1(args, root: Path, docs: Path) -> None:
     for r in rows:   # the discriminator's accuracy on its own rollouts at the nearest logged frame before
         before = [f for f in train_acc if f <= r["frame"]]
         r["rollout_acc"] = train_acc[max(before)] if before else float("nan")
-    write_csv(docs / "peac_disc_a1.csv", rows)
+    write_csv(docs / f"{name}.csv", rows)
     if rows:
-        plot(docs / "peac_disc_a1.png", [("held-out accuracy", [r["frame"] for r in rows],
+        plot(docs / f"{name}.png", [("held-out accuracy", [r["frame"] for r in rows],
                                            [r["acc"] for r in rows], dict(color="C1")),
-                                          ("accuracy on its rollouts (training)", [r["frame"] for r in rows],
+                                          ("on its rollouts (training; the logged mean before)", [r["frame"] for r in rows],
                                            [r["rollout_acc"] for r in rows], dict(color="C2", ls="--"))],
-             "accuracy of q(e | h)", "PEAC on PPO, A1-disabled (12 failed joints), preset=cpu",
+             "accuracy of q(e | h)", "PEAC on PPO, A1-disabled (12 failed joints), preset=cpu" + (f"\n{' '.join(args.set)}" if args.set else ""),
              (2 / 12, "2 x chance"))
     last = rows[-1] if rows else None
     ok = last is not None and last["acc"] >= 2 * last["chance"]
@@ -188,7 +189,7 @@ def peac_disc_a1(args, root: Path, docs: Path) -> None:
              "accuracy on its rollouts |\n|---|---|---|---|---|---|\n" +
              "".join(f"| {r['frame']} | {r['iteration']} | {r['acc']:.3f} | {r['r_ce']:.3f} | {r['histories']} | "
                      f"{r['rollout_acc']:.3f} |\n" for r in rows))
-    report("peac_disc_a1", verdict, sys.argv[1:], wall, table)
+    report(name, verdict, sys.argv[1:], wall, table)
     print(cpu_note(t0c, t0w))
 
 
@@ -208,6 +209,8 @@ def main(argv=None) -> None:
     p.add_argument("--heldout-envs", type=int, default=4, help="peac_disc_a1: held-out envs per embodiment")
     p.add_argument("--heldout-steps", type=int, default=150, help="peac_disc_a1: held-out control steps")
     p.add_argument("--set", nargs="*", default=[], help="extra key=value overrides for the training run")
+    p.add_argument("--tag", default="", help="peac_disc_a1: a variant's name (its run folder and curve "
+                                             "get -TAG), e.g. with --set overrides")
     p.add_argument("--analyse", action="store_true", help="only analyse the run folders; never train")
     args = p.parse_args(argv)
     if args.frames is None:
