@@ -71,6 +71,7 @@ def test_aliases():
 
 def test_a_plain_install_ships_the_presets(tmp_path):
     """A non-editable install (a wheel) finds configs/ inside the package, without the source tree."""
+    pytest.importorskip("pandas")   # its check imports dreamer_peac.analysis (the analysis extra)
     import os
     import shutil
     import subprocess

@@ -1,7 +1,10 @@
 """The embodiment demo writes one PNG strip per suite."""
-import imageio.v2 as imageio
+import pytest
 
-from envs import demo, get_suite
+# the demo extra (imageio) is optional on a bare GPU node (setup.sh --offline): skip there
+imageio = pytest.importorskip("imageio.v2")
+
+from envs import demo, get_suite  # noqa: E402
 
 
 def test_demo_writes_a_strip(tmp_path, capsys):

@@ -3,8 +3,10 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
+
+# the analysis extra (pandas, rliable) is optional on a bare GPU node (setup.sh --offline): skip there
+pd = pytest.importorskip("pandas")
 import yaml
 
 from dreamer_peac.analysis import report as R

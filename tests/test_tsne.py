@@ -2,8 +2,10 @@
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
+
+# the analysis extra (pandas, rliable) is optional on a bare GPU node (setup.sh --offline): skip there
+pd = pytest.importorskip("pandas")
 import torch
 
 from dreamer_peac.analysis import tsne as T
