@@ -42,12 +42,12 @@ import harness  # noqa: F401  (the repository on sys.path)
 from harness.ceurl_image import build_official, load_official, official_batch  # noqa: F401
 from harness.compare import DrawQueue
 from harness.scripts import run_script, take_option
-from dreamer_peac import behavior as our_behavior  # noqa: E402
+from dreamer_peac.backbones.dreamer import behavior as our_behavior  # noqa: E402
 from dreamer_peac.backbones.dreamer.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
 from dreamer_peac.methods import diayn as our_diayn  # noqa: E402
 from dreamer_peac.methods import peac as our_peac  # noqa: E402
-from dreamer_peac import nets as our_nets  # noqa: E402
+from dreamer_peac.backbones.dreamer import nets as our_nets  # noqa: E402
 from dreamer_peac.backbones.dreamer.nets import rssm as our_rssm  # noqa: E402
 
 METHODS = ("dreamer", "lbs", "peac_lbs", "diayn", "peac_diayn")

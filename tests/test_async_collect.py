@@ -62,7 +62,7 @@ def assert_consistent(state):
 @pytest.fixture
 def spy(monkeypatch):
     """Records, at every update, the committed replay size and whether a vector-env step was in flight."""
-    from dreamer_peac import agent as agent_mod
+    from dreamer_peac.backbones.dreamer import agent as agent_mod
     from dreamer_peac import replay as replay_mod
     from envs import vector as vector_mod
 
@@ -130,7 +130,7 @@ def test_async_keeps_the_ratio_and_the_replay_each_update_sees(tmp_path, spy):
 
 
 def test_an_error_with_a_step_in_flight_leaves_a_run_that_resumes(tmp_path, spy, monkeypatch):
-    from dreamer_peac import agent as agent_mod
+    from dreamer_peac.backbones.dreamer import agent as agent_mod
 
     run = tmp_path / "err"
     update = agent_mod.Agent.update  # the spy's

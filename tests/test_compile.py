@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from dreamer_peac import world_model
+from dreamer_peac.backbones.dreamer import world_model
 from dreamer_peac.backbones.dreamer.agent import Agent
 from dreamer_peac.config import load_config
 

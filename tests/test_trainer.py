@@ -45,7 +45,7 @@ def test_resume_of_a_folder_without_checkpoint_is_an_error(tmp_path):
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path, monkeypatch, capsys):
-    from dreamer_peac import agent as agent_mod
+    from dreamer_peac.backbones.dreamer import agent as agent_mod
 
     run = tmp_path / "nan"
     assert main(["pretrain", "method=peac", *STATE, "train.frames=240", f"run_dir={run}"]) == 0
