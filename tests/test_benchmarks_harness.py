@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import sys
+import mmap
 import time
 import types
 from pathlib import Path
@@ -89,8 +90,13 @@ def test_interleaved_tells_wall_clock_from_cpu_time_and_counts_page_faults():
         while time.process_time() - t0 < 0.05:
             pass
 
-    def touch():                      # 128 MiB of fresh pages, written (>= 64 faults with 2 MiB huge pages)
-        np.ones(1 << 24)
+    def touch():                      # 128 MiB of fresh pages, written (>= 64 faults with 2 MiB huge pages);
+        # mapped directly, so that it faults whatever malloc settings the process has (train.allocator=tuned,
+        # applied by any in-process CLI call, keeps freed heap memory mapped)
+        m = mmap.mmap(-1, 1 << 27)
+        for i in range(0, 1 << 27, 4096):
+            m[i] = 1
+        m.close()
 
     t = timing.interleaved({"sleep": sleep, "spin": spin, "touch": touch}, 2, faults=True, log=None)
     assert min(t.wall["sleep"]) >= 45 and max(t.cpu["sleep"]) < 25

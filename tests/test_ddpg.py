@@ -47,7 +47,7 @@ def test_backbone_layering_and_errors():
 
 
 def test_method_backbone_pairs():
-    assert backbones_of("peac") == ["dreamer", "ddpg", "drq"]
+    assert backbones_of("peac") == ["dreamer", "ddpg", "drq", "ppo"]
     assert backbones_of("peac_lbs") == ["dreamer"]
     check_method("ddpg", "peac")
     with pytest.raises(ValueError, match="backbone=dreamer"):
