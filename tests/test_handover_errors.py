@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import envs
+from dreamer_peac.backbones import registry
 from dreamer_peac.backbones.registry import BACKBONES, OBSERVATIONS, make_agent
 from dreamer_peac.checkpoint import Checkpointer
 from dreamer_peac.cli import main
@@ -18,11 +19,15 @@ from dreamer_peac.phases import PHASE_DEFAULTS, finetune_base
 from dreamer_peac.rundir import check_run
 from dreamer_peac.trainer import env_factory, observation_spec, suite_signature
 
-SIZE = {"dreamer": ["preset=small"], "ddpg": ["preset=cpu"], "drq": ["preset=tiny"]}
+SIZE = {"dreamer": ["preset=small"], "ddpg": ["preset=cpu"], "drq": ["preset=tiny"], "ppo": ["preset=tiny"]}
+# the suite and fine-tuning task of each backbone's snapshot: PPO steps batched A1 envs only
+SUITE = {"dreamer": "walker_mass", "ddpg": "walker_mass", "drq": "walker_mass", "ppo": "a1_disabled"}
+TASK = {"dreamer": "stand", "ddpg": "stand", "drq": "stand", "ppo": "run"}
 # one override per backbone that changes a copied module's shape: (override, key, snapshot value, new value)
 SHAPE = {"dreamer": ("model.rssm.deter=32", "model.rssm.deter", 64, 32),
          "ddpg": ("ddpg.hidden=512", "ddpg.hidden", 256, 512),
-         "drq": ("drq.feature_dim=24", "drq.feature_dim", 16, 24)}
+         "drq": ("drq.feature_dim=24", "drq.feature_dim", 16, 24),
+         "ppo": ("ppo.actor_hidden=[48,32]", "ppo.actor_hidden", [32, 32], [48, 32])}
 
 
 def first_env_spec(cfg, reward_free):
@@ -37,7 +42,9 @@ def first_env_spec(cfg, reward_free):
 
 
 def build_agent(cfg, device="cpu"):
-    obs_spec, act_dim = first_env_spec(cfg, cfg.phase == "pretrain")
+    row = registry.get(cfg.backbone)
+    # a backbone that brings its own batched env gives its sizes without building one (trainer.OnPolicyRun)
+    obs_spec, act_dim = row.env_spec(cfg) if row.env_spec else first_env_spec(cfg, cfg.phase == "pretrain")
     return make_agent(cfg, obs_spec, act_dim, envs.get_suite(cfg.env.suite).num_train, torch.device(device))
 
 
@@ -47,12 +54,12 @@ def snapshots(tmp_path_factory):
     out = {}
     for backbone in BACKBONES:
         cfg = load_config([*PHASE_DEFAULTS["pretrain"], f"backbone={backbone}", *SIZE[backbone], "method=peac",
-                           "env.suite=walker_mass"])
+                           f"env.suite={SUITE[backbone]}"])
         torch.manual_seed(0)
         agent = build_agent(cfg)
         pre = tmp_path_factory.mktemp(f"pre-{backbone}")
         Checkpointer(pre).save_snapshot(dict(agent=agent.state_dict(), config=to_dict(cfg), frame=0,
-                                             suite=suite_signature(envs.get_suite("walker_mass"))), 0)
+                                             suite=suite_signature(envs.get_suite(SUITE[backbone]))), 0)
         out[backbone] = pre / "snapshots" / "0"
     return out
 
@@ -72,14 +79,15 @@ def refused(tmp_path, capsys, words):
 @pytest.mark.parametrize("theirs", BACKBONES)
 @pytest.mark.parametrize("ours", BACKBONES)
 def test_snapshot_backbone_against_requested_backbone(tmp_path, capsys, snapshots, theirs, ours):
-    words = ["finetune", f"snapshot={snapshots[theirs]}", f"backbone={ours}", "task=stand"]
+    words = ["finetune", f"snapshot={snapshots[theirs]}", f"backbone={ours}", f"task={TASK[theirs]}"]
     if ours != theirs:
         err = refused(tmp_path, capsys, words)
         assert f"backbone={theirs}" in err and f"backbone={ours}" in err
         return
     # the snapshot's own backbone, given or left out (then taken from the snapshot), passes every check
     for given in ([f"backbone={ours}"], []):
-        base, overrides = finetune_base([f"snapshot={snapshots[theirs]}", "env.task=stand", *given], resuming=False)
+        base, overrides = finetune_base([f"snapshot={snapshots[theirs]}", f"env.task={TASK[theirs]}", *given],
+                                        resuming=False)
         assert base.backbone == theirs
         cfg = load_config(PHASE_DEFAULTS["finetune"] + overrides, base=base)
         assert cfg.backbone == theirs
@@ -91,10 +99,12 @@ def test_snapshot_backbone_against_requested_backbone(tmp_path, capsys, snapshot
 @pytest.mark.parametrize("backbone", BACKBONES)
 def test_shape_changing_override_is_refused_with_the_key(tmp_path, capsys, snapshots, backbone):
     override, key, old, new = SHAPE[backbone]
-    err = refused(tmp_path, capsys, ["finetune", f"snapshot={snapshots[backbone]}", "task=stand", override])
+    err = refused(tmp_path, capsys, ["finetune", f"snapshot={snapshots[backbone]}", f"task={TASK[backbone]}",
+                                     override])
     assert f"{key}: {old!r} -> {new!r}" in err
     # the check is right: the real hand-over into that config's agent fails
-    base, overrides = finetune_base([f"snapshot={snapshots[backbone]}", "env.task=stand"], resuming=False)
+    base, overrides = finetune_base([f"snapshot={snapshots[backbone]}", f"env.task={TASK[backbone]}"],
+                                    resuming=False)
     cfg = load_config(PHASE_DEFAULTS["finetune"] + overrides + [override], base=base)
     snap = torch.load(str(snapshots[backbone]) + ".pt", weights_only=True)
     with pytest.raises(RuntimeError, match="size mismatch"):
@@ -114,25 +124,33 @@ def test_report_of_an_empty_folder_warns_and_exits_1(tmp_path):
 
 # ---- every backbone x every suite ----------------------------------------------------------------------
 RUNS_ROBOSUITE = {"robosuite": {"dreamer", "drq"}}
+ONLY_KINDS = {"ppo": {"a1"}}     # PPO steps batched A1 envs only (backbones/ppo/vec_env.py)
+
+
+def expected_to_run(backbone, kind):
+    return backbone in RUNS_ROBOSUITE.get(kind, set(BACKBONES)) and kind in ONLY_KINDS.get(backbone, {kind})
 
 
 @pytest.mark.parametrize("suite", list(envs.SUITES))
 @pytest.mark.parametrize("backbone", BACKBONES)
 def test_every_backbone_suite_pair_builds_its_first_env_or_is_refused(tmp_path, capsys, backbone, suite):
     words = [f"backbone={backbone}", *SIZE[backbone], "method=peac", f"env.suite={suite}"]
-    cfg = load_config(PHASE_DEFAULTS["pretrain"] + words)
     spec = envs.get_suite(suite)
-    expect_ok = backbone in RUNS_ROBOSUITE.get(spec.kind, set(BACKBONES))
+    expect_ok = expected_to_run(backbone, spec.kind)
     try:
+        cfg = load_config(PHASE_DEFAULTS["pretrain"] + words)
         check_run(cfg)
     except ConfigError:
         assert not expect_ok, f"backbone={backbone} was refused on {suite}"
         err = refused(tmp_path, capsys, ["pretrain", *words])
-        runs = sorted(RUNS_ROBOSUITE[spec.kind])
-        assert all(f"backbone={b}" in err for b in runs), err
+        assert f"backbone={backbone}" in err, err
+        if spec.kind in RUNS_ROBOSUITE and backbone not in ONLY_KINDS:
+            # the message names the backbones that do run the suite (PPO's names the suites it runs instead)
+            assert all(f"backbone={b}" in err for b in sorted(RUNS_ROBOSUITE[spec.kind])), err
         return
     assert expect_ok, f"backbone={backbone} on {suite} ({spec.kind}) should be refused up front"
-    obs_spec, act_dim = first_env_spec(cfg, reward_free=True)
+    row = registry.get(backbone)
+    obs_spec, act_dim = row.env_spec(cfg) if row.env_spec else first_env_spec(cfg, reward_free=True)
     key = "state" if cfg.model.obs == "state" else "image"
     assert list(obs_spec) == [key] and act_dim == spec.action_dim
     with torch.device("meta"):   # and the agent takes that observation
