@@ -286,8 +286,10 @@ def test_robosuite_protocol_fine_tunes_on_jaco_and_the_report_keeps_both_columns
     pre_words = ["backbone=drq", "preset=tiny", "method=peac", "env.suite=robosuite_lift", "env.episode_frames=20",
                  "logger.progress=false", "logger.tensorboard=false", "train.log_every=80", "train.frames=210",
                  "train.seed_frames=100", "train.random_frames=40", "train.snapshot_frames=[200]"]
+    # method.finetune_disc=train (the official): the fresh discriminator trains while fine-tuning, so that its
+    # loss on Jaco's rows is checked (the default, frozen, does not train it)
     ft = ["train.frames=120", "train.seed_frames=40", "train.random_frames=0", "train.eval_every=120",
-          "train.eval_episodes=1"]
+          "train.eval_episodes=1", "method.finetune_disc=train"]
     dirs = run_protocol(pre_words, seeds=[0], root=str(tmp_path), finetune_overrides=ft)
     grid = tmp_path / "drq-peac-robosuite_lift" / "s0"
     assert [d.name for d in dirs] == ["finetune-lift", "finetune-lift-on-jaco"]
