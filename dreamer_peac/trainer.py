@@ -226,11 +226,16 @@ class Run:
         self.ckpt = Checkpointer(run_dir)
         self.slot_ids = [[i] for i in self.train_ids] if cfg.env.parallel else [list(self.train_ids)]
         self.counters = Counters(episodes=[0] * len(self.slot_ids))
+        self._begin(resumed, snapshot)
+
+    def _begin(self, resumed: bool, snapshot: Optional[dict]) -> None:
+        """Resume from the latest checkpoint, or hand a snapshot's modules over for fine-tuning."""
         if resumed:
             self._resume()
         elif snapshot is not None:
             copied = self.agent.load_pretrained(snapshot["agent"])
-            say(f"fine-tuning from {cfg.snapshot} (frame {snapshot.get('frame')}): copied {', '.join(copied)}")
+            self.say(f"fine-tuning from {self.cfg.snapshot} (frame {snapshot.get('frame')}): copied "
+                     f"{', '.join(copied)}")
 
     def _resume(self) -> None:
         from .checkpoint import restore_rng
@@ -241,7 +246,7 @@ class Run:
         if state is None:
             raise RunError(f"{self.run_dir} has no readable checkpoint to resume from")
         self.agent.load_state_dict(state["agent"])
-        self.replay.load_state_dict(state["replay"])
+        position = self._restore_data(state)
         self.counters = Counters(**state["counters"])
         restore_rng(state["rng"])
         for name, key in (("metrics.jsonl", "step"), ("eval.jsonl", "frame")):
@@ -249,7 +254,12 @@ class Run:
         if (self.run_dir / "eval.jsonl").exists():
             write_csv(self.run_dir / "eval.jsonl", self.run_dir / "eval.csv")
         self.say(f"resumed from checkpoint at frame {self.counters.frames} ({self.counters.updates} updates, "
-                 f"replay {len(self.replay)} steps)")
+                 f"{position})")
+
+    def _restore_data(self, state: dict) -> str:
+        """Load the checkpoint's data (the replay) -> where the run is in it, for the resume message."""
+        self.replay.load_state_dict(state["replay"])
+        return f"replay {len(self.replay)} steps"
 
     # ---- the steps of the loop --------------------------------------------------------------------
     def start(self) -> None:
@@ -525,31 +535,13 @@ class OnPolicyRun(Run):
         self.embodiment_ids = torch.from_numpy(np.asarray(self.env.embodiment_ids, np.int64))
         say(f"{self.env.num_envs} batched envs ({type(self.env).__name__}) on {cfg.env.suite}/{cfg.env.task}, "
             f"embodiments {sorted(set(self.train_ids))}")
-        if resumed:
-            self._resume()
-        elif snapshot is not None:
-            copied = self.agent.load_pretrained(snapshot["agent"])
-            say(f"fine-tuning from {cfg.snapshot} (frame {snapshot.get('frame')}): copied {', '.join(copied)}")
+        self._begin(resumed, snapshot)
 
-    def _resume(self) -> None:
-        from .checkpoint import restore_rng
-        from .evaluate import write_csv
-        from .rundir import truncate_jsonl
-
-        state = self.ckpt.load_latest()
-        if state is None:
-            raise RunError(f"{self.run_dir} has no readable checkpoint to resume from")
-        self.agent.load_state_dict(state["agent"])
+    def _restore_data(self, state: dict) -> str:
+        """Load the envs' state and the observation they are at -> the rollout position."""
         self.env.load_state_dict(_numpy_tree(state["env"]))
         self.obs = state["obs"].clone()
-        self.counters = Counters(**state["counters"])
-        restore_rng(state["rng"])
-        for name, key in (("metrics.jsonl", "step"), ("eval.jsonl", "frame")):
-            truncate_jsonl(self.run_dir / name, key, self.counters.frames)
-        if (self.run_dir / "eval.jsonl").exists():
-            write_csv(self.run_dir / "eval.jsonl", self.run_dir / "eval.csv")
-        self.say(f"resumed from checkpoint at frame {self.counters.frames} ({self.counters.updates} updates, "
-                 f"rollout step {self.stored_steps()})")
+        return f"rollout step {self.stored_steps()}"
 
     def start(self) -> None:
         from .logger import Progress
