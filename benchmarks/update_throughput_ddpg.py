@@ -20,12 +20,17 @@ official / ours (> 1: ours is faster). Last lines, machine-readable: `update_ms[
 `speedup[<method>]=<ratio>`; per side also `cpu_ms[]` (fastest process CPU time), `page_faults[]` (median
 per update), `flops[]` and `gemm_fraction[]` (benchmarks/harness/limit.py: the update's FLOPs and its FLOP/s
 against this machine's fp32 GEMM rate, measured in the same run). `--allocator tuned` runs every side under
-dreamer-peac's train.allocator default (the default here, system, is malloc as Python starts).
+dreamer-peac's train.allocator default (the default here, system, is malloc as Python starts);
+`--allocator shipped` runs each side in a worker process of its own as it ships (ours tuned, the official
+system), still interleaved (harness/procs.py), and `--processes` puts each side in its own worker under one
+setting.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
+import sys
 from typing import Callable, Dict
 
 import torch
@@ -35,6 +40,7 @@ from harness import ceurl_state as O
 from harness import ddpg_parity as P
 from harness.limit import add_allocator_option, apply_allocator, report_limit
 from harness.machine import cpu_name, load_average
+from harness.procs import close_sides, make_sides
 from harness.timing import interleaved, warm_up
 
 SMOKE = P.Sizes(hidden=64, batch=64)
@@ -63,7 +69,7 @@ def profile_peac(s: P.Sizes, top: int) -> None:
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=top))
 
 
-def main(argv=None) -> Dict[str, float]:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--official", default="", help="the DMC_state/ folder of a thu-ml/CEURL checkout")
     p.add_argument("--methods", default="ddpg,peac", help="comma-separated among ddpg,peac")
@@ -78,25 +84,58 @@ def main(argv=None) -> Dict[str, float]:
     p.add_argument("--profile", type=int, default=0, metavar="TOP",
                    help="instead of timing: profile one of our PEAC updates, print the TOP ops")
     add_allocator_option(p)
-    args = p.parse_args(argv)
-    apply_allocator(args.allocator)
-    torch.set_num_threads(args.threads)
-    s = SMOKE if args.smoke else (CPU if args.size == "cpu" else P.PAPER)
+    return p
+
+
+def sizes(args) -> P.Sizes:
+    return SMOKE if args.smoke else (CPU if args.size == "cpu" else P.PAPER)
+
+
+def methods_of(args):
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in ("ddpg", "peac")]
     if bad or not methods:
         raise SystemExit(f"--methods: {bad or 'empty'}; choose among ddpg,peac")
+    return methods
+
+
+@functools.lru_cache(maxsize=None)
+def official(path: str):
+    """The official DMC_state modules, imported once per process."""
+    return O.load_official(path)
+
+
+def builders(args) -> Dict[str, Callable[[], Callable[[], None]]]:
+    """{side: a builder of that side's update closure}, in the order the sides are timed."""
+    s = sizes(args)
+    out: Dict[str, Callable[[], Callable[[], None]]] = {}
+    for m in methods_of(args):
+        out[f"ours/{m}"] = (lambda m: lambda: ours_update(m, s))(m)
+        if args.official:
+            out[f"official/{m}"] = (lambda m: lambda: official_update(official(args.official), m, s))(m)
+    return out
+
+
+def build_side(name: str, argv) -> Callable[[], None]:
+    """One side's update closure, for a worker process (harness/procs.py)."""
+    return builders(parser().parse_args(argv))[name]()
+
+
+def main(argv=None) -> Dict[str, float]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    apply_allocator(args.allocator)
+    torch.set_num_threads(args.threads)
+    s = sizes(args)
+    methods = methods_of(args)
     print(f"cpu: {cpu_name()}  torch {torch.__version__}  threads={torch.get_num_threads()}  fp32  "
           f"width={s.hidden} batch={s.batch} obs={s.obs_dim} act={s.act_dim} history={s.history}")
     if args.profile:
         profile_peac(s, args.profile)
         return {}
-    off = O.load_official(args.official) if args.official else None
-    sides: Dict[str, Callable[[], None]] = {}
-    for m in methods:
-        sides[f"ours/{m}"] = ours_update(m, s)
-        if off is not None:
-            sides[f"official/{m}"] = official_update(off, m, s)
+    off = args.official or None
+    sides = make_sides(builders(args), args.allocator, "update_throughput_ddpg.py", argv, args.threads,
+                       args.processes)
     warm_up(sides, args.warmup, quiet=True)
     print(f"rounds={args.rounds} reps={args.reps} (interleaved)")
     t = interleaved(sides, args.rounds, args.reps, faults=True)
@@ -123,6 +162,7 @@ def main(argv=None) -> Dict[str, float]:
             cpu_ratio = min(cpu[f"official/{m}"]) / min(cpu[f"ours/{m}"])
             out[f"speedup[{m}]"] = ratio
             print(f"speedup[{m}]={ratio:.2f}  (CPU time: {cpu_ratio:.2f})")
+    close_sides(sides)
     return out
 
 

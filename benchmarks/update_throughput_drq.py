@@ -26,12 +26,15 @@ faster) and ours/peac / ours/drq (PEAC's cost on top of DrQ). Last lines, machin
 side also `cpu_ms[]` (fastest process CPU time), `page_faults[]` (median per update), `flops[]` and
 `gemm_fraction[]` (benchmarks/harness/limit.py: FLOPs per update and its FLOP/s, on the fastest update,
 against this machine's fp32 GEMM rate measured in the same run). `--allocator tuned` runs every side under
-dreamer-peac's train.allocator default (the default here, system, is malloc as Python starts).
+dreamer-peac's train.allocator default (the default here, system, is malloc as Python starts);
+`--allocator shipped` runs each side in a worker process of its own as it ships (ours tuned, RL-ViGen system),
+still interleaved (harness/procs.py), and `--processes` puts each side in its own worker under one setting.
 """
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 from typing import Callable, Dict
 
 import torch
@@ -40,6 +43,7 @@ import harness  # noqa: F401  (the repository on sys.path)
 from harness import rlvigen as P
 from harness.limit import add_allocator_option, apply_allocator, report_limit
 from harness.machine import cpu_model, load_average
+from harness.procs import close_sides, make_sides
 from harness.timing import interleaved, warm_up
 
 SIZES = {"paper": P.Sizes(1024, 256), "cpu": P.Sizes(256, 64), "smoke": P.Sizes(32, 4)}
@@ -72,7 +76,7 @@ def rlvigen_update(ns, s: P.Sizes) -> Callable[[], None]:
     return lambda: agent.update(iter([batch]), 0)
 
 
-def main(argv=None) -> Dict[str, float]:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--official", default="", help="RL-ViGen checkout or export (algos/drq.py, utils.py)")
     p.add_argument("--size", default="cpu", choices=["paper", "cpu"],
@@ -85,26 +89,47 @@ def main(argv=None) -> Dict[str, float]:
     p.add_argument("--smoke", action="store_true", help="width 32, batch 4, one round")
     p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate")
     add_allocator_option(p)
-    args = p.parse_args(argv)
-    apply_allocator(args.allocator)
-    torch.set_num_threads(args.threads)
-    s = SIZES["smoke" if args.smoke else args.size]
-    rounds = 1 if args.smoke else args.rounds
+    return p
+
+
+def sizes(args) -> P.Sizes:
+    return SIZES["smoke" if args.smoke else args.size]
+
+
+def builders(args) -> Dict[str, Callable[[], Callable[[], None]]]:
+    """{side: a builder of that side's update closure}, in the order the sides are timed."""
+    s = sizes(args)
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in ("drq", "peac")]
     if bad or not methods:
         raise SystemExit(f"--methods: {bad or 'empty'}; choose among drq,peac")
+    out: Dict[str, Callable[[], Callable[[], None]]] = {}
+    if "drq" in methods:
+        out["ours/drq"] = lambda: ours_update(s, "drq")
+    if args.official:
+        out["rlvigen/drq"] = lambda: rlvigen_update(P.load_rlvigen(args.official), s)
+    if "peac" in methods:
+        out["ours/peac"] = lambda: ours_update(s, "peac")
+    return out
+
+
+def build_side(name: str, argv) -> Callable[[], None]:
+    """One side's update closure, for a worker process (harness/procs.py)."""
+    return builders(parser().parse_args(argv))[name]()
+
+
+def main(argv=None) -> Dict[str, float]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    apply_allocator(args.allocator)
+    torch.set_num_threads(args.threads)
+    s = sizes(args)
+    rounds = 1 if args.smoke else args.rounds
     print(f"cpu: {cpu_model()}  torch {torch.__version__}  threads={torch.get_num_threads()}  fp32")
     print(f"size={'smoke' if args.smoke else args.size}: width {s.hidden}, batch {s.batch}, obs ({3 * P.STACK},"
           f"{P.SIZE},{P.SIZE}) uint8, {P.ACT} actions, PEAC history {HISTORY}")
-    sides: Dict[str, Callable[[], None]] = {}
-    if "drq" in methods:
-        sides["ours/drq"] = ours_update(s, "drq")
-    if args.official:
-        ns = P.load_rlvigen(args.official)
-        sides["rlvigen/drq"] = rlvigen_update(ns, s)
-    if "peac" in methods:
-        sides["ours/peac"] = ours_update(s, "peac")
+    sides = make_sides(builders(args), args.allocator, "update_throughput_drq.py", argv, args.threads,
+                       args.processes)
     warm_up(sides, args.warmup)
     print(f"rounds={rounds} reps={args.reps} (interleaved)")
     t = interleaved(sides, rounds, args.reps, faults=True)
@@ -131,6 +156,7 @@ def main(argv=None) -> Dict[str, float]:
             out[key] = med[a] / med[b]
             print(f"{key}={out[key]:.2f}  ({a} / {b}, median wall; min wall {min(wall[a]) / min(wall[b]):.2f}, "
                   f"median CPU {cmed[a] / cmed[b]:.2f})")
+    close_sides(sides)
     return out
 
 

@@ -272,3 +272,73 @@ def test_run_script_passes_the_output_through(capfd):
     assert capfd.readouterr().out.splitlines()[0] == lines[0]
     with pytest.raises(FileNotFoundError):
         run_script("no_such_benchmark.py", [])
+
+
+TOY_SIDE = '''
+import ctypes
+import time
+import torch
+
+libc = ctypes.CDLL("libc.so.6")
+libc.malloc.restype = ctypes.c_void_p
+libc.free.argtypes = [ctypes.c_void_p]
+
+
+def build_side(name, argv):
+    size = int(argv[0]) << 20
+
+    def call():
+        p = libc.malloc(size)             # above glibc's largest mmap threshold (32 MiB)
+        ctypes.memset(p, 1, size)         # every page touched
+        libc.free(p)
+        t = time.process_time()
+        while time.process_time() - t < 0.05:
+            pass
+        torch.mm(torch.ones(64, 64), torch.ones(64, 64))
+    return call
+'''
+
+
+def test_process_sides_run_each_side_under_its_own_allocator(tmp_path):
+    """--allocator shipped: each side in its own worker, ours under the tuned malloc (a freed 64 MiB block
+    stays in the process: no page faults from the second call on), the official under glibc's default (the
+    block is mapped again each call: a fault per page); the CPU time and the FLOPs are the worker's."""
+    from harness import procs
+    from dreamer_peac import allocator
+
+    if allocator._libc() is None:
+        pytest.skip("not glibc: the allocator setting is a no-op here")
+    toy = tmp_path / "toy_side.py"
+    toy.write_text(TOY_SIDE)
+    builders = {"ours/toy": None, "official/toy": None}
+    sides = procs.make_sides(builders, "shipped", str(toy), ["64"])
+    try:
+        assert {n: s.allocator for n, s in sides.items()} == {"ours/toy": "tuned", "official/toy": "system"}
+        assert "tuned" in sides["ours/toy"].allocator_line and "system" in sides["official/toy"].allocator_line
+        timing.warm_up(sides, 1, announce=False)
+        t0 = time.process_time()
+        t = timing.interleaved(sides, 2, faults=True, log=None)
+        parent_cpu_ms = (time.process_time() - t0) * 1000
+        pages = (64 << 20) // 4096
+        assert max(t.faults["ours/toy"]) < pages // 10, t.faults
+        # glibc's default maps the block anew each call (4 KiB pages; 2 MiB ones where THP is `always`)
+        assert min(t.faults["official/toy"]) > 4 * max(t.faults["ours/toy"]) + 16, t.faults
+        for n in sides:
+            assert min(t.cpu[n]) >= 45 and min(t.wall[n]) >= 45, (n, t.cpu[n], t.wall[n])
+        assert parent_cpu_ms < 45           # the figures are the workers', not this process's clocks
+        from harness.limit import update_flops
+        assert update_flops(sides["ours/toy"]) == 2 * 64 ** 3
+    finally:
+        procs.close_sides(sides)
+    assert all(s.proc.poll() is not None for s in sides.values())
+
+
+def test_process_side_reports_a_worker_that_fails(tmp_path):
+    from harness import procs
+
+    toy = tmp_path / "broken_side.py"
+    toy.write_text("def build_side(name, argv):\n    raise ValueError('no such side')\n")
+    with pytest.raises(procs.WorkerError, match="exited with status"):
+        procs.ProcessSide(str(toy), "ours/x", [], "tuned")
+    with pytest.raises(ValueError, match="--allocator"):
+        procs.make_sides({"ours/x": None}, "fast", str(toy), [])

@@ -4,6 +4,7 @@ and its table. No module here imports a benchmark script.
 - machine: the CPU model, the torch description, the load average, the commit;
 - timing: interleaved rounds of two or more sides (wall-clock, process CPU time, page faults), warm-up;
 - limit: an update's FLOPs against this machine's measured fp32 GEMM rate; the --allocator option (every side);
+- procs: sides in worker processes of their own, each under its own malloc setting (--allocator shipped);
 - isolation: importing an official clone's modules and leaving sys.modules / sys.path as they were;
 - compare: deterministic CPU blocks and the optimiser step hooks that record gradients;
 - episodes: the held-out episode loop of the learning studies (accuracy of q(e | h) on fresh episodes);

@@ -48,6 +48,8 @@ def gemm_rate(n: int = 2048, threads: int = 1, calls: int = 5) -> float:
 
 def update_flops(fn: Callable[[], object]) -> int:
     """FLOPs of one call of `fn` as torch's flop counter sees them (matmul / conv, forward and backward)."""
+    if callable(getattr(fn, "flops", None)):         # a side in a worker (harness/procs.py) counts its own
+        return int(fn.flops())
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
@@ -94,16 +96,24 @@ def report_limit(sides: Dict[str, Callable[[], object]], best_ms: Dict[str, floa
 
 
 def add_allocator_option(parser) -> None:
-    parser.add_argument("--allocator", default="system", choices=("system", "tuned"),
-                        help="malloc for the whole process, every side alike: system (as Python starts) or "
-                             "tuned (dreamer_peac.allocator: glibc mallopt M_MMAP_MAX=0, M_TRIM_THRESHOLD, "
-                             "M_TOP_PAD=1G, the train.allocator default of dreamer-peac's commands)")
+    parser.add_argument("--allocator", default="system", choices=("system", "tuned", "shipped"),
+                        help="malloc, every side alike: system (as Python starts) or tuned "
+                             "(dreamer_peac.allocator: glibc mallopt M_MMAP_MAX=0, M_TRIM_THRESHOLD, "
+                             "M_TOP_PAD=1G, the train.allocator default of dreamer-peac's commands); shipped: "
+                             "each side as it ships (ours tuned, the official system), each side in a worker "
+                             "process of its own (harness/procs.py)")
+    parser.add_argument("--processes", action="store_true",
+                        help="each side in a worker process of its own under --allocator (implied by shipped)")
 
 
 def apply_allocator(mode: str) -> str:
     """Apply `mode` to this process, print and return the line saying what holds."""
     from dreamer_peac import allocator
 
+    if mode == "shipped":
+        line = "allocator: shipped (each side in its own worker: ours tuned, the official system)"
+        print(line, flush=True)
+        return line
     line = allocator.apply(mode) + " [every side of this benchmark]"
     print(line, flush=True)
     return line

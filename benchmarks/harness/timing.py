@@ -3,7 +3,8 @@
 A machine that drifts (other jobs on shared cores) then slows every side alike. Each call of a side is timed
 by the wall clock and by the process CPU time (all threads; less sensitive than the wall clock to other
 jobs), and, when asked, by the page faults it caused (minor + major, from getrusage, read outside the timed
-window).
+window). A side may return a `Measured` (a side running in a worker process, harness/procs.py): its own
+figures then stand for the call, not this process's clocks.
 """
 from __future__ import annotations
 
@@ -15,6 +16,14 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 Side = Callable[[], object]
+
+
+@dataclass
+class Measured:
+    """What a side measured of its own call: wall ms, CPU ms and page faults of the process it ran in."""
+    wall_ms: float
+    cpu_ms: float
+    faults: int
 
 
 def rounds(names: Sequence[str], n: int) -> Iterator[Tuple[int, List[str]]]:
@@ -56,10 +65,16 @@ def interleaved(sides: Dict[str, Side], n_rounds: int, reps: int = 1, sync: Opti
                 if sync is not None:
                     sync()
                 w0, c0 = time.perf_counter(), time.process_time()
-                sides[n]()
+                got = sides[n]()
                 if sync is not None:
                     sync()
                 w1, c1 = time.perf_counter(), time.process_time()
+                if isinstance(got, Measured):
+                    t.wall[n].append(got.wall_ms)
+                    t.cpu[n].append(got.cpu_ms)
+                    if faults:
+                        t.faults[n].append(got.faults)
+                    continue
                 t.wall[n].append((w1 - w0) * 1000)
                 t.cpu[n].append((c1 - c0) * 1000)
                 if faults:
