@@ -37,9 +37,9 @@ Sections:
 2. update   Agent.update at the paper preset, batch 50x50, method peac_lbs, phase pretrain, random
             uint8 frames: fp32 with TF32 off (IEEE fp32, what the parity harness compares), fp32 with
             TF32 on (matmuls and convolutions in TF32, what a user wants on Ampere and later), bf16,
-            fp16 (+GradScaler), then bf16 with train.compile=true, which also times the compiled policy
-            at the acting batch size (5 observations, walker_mass's env count; --acting 1,5 adds more,
-            each one compile and CUDA-graph capture more):
+            fp16 (+GradScaler), then bf16 with train.compile=true, which also times the policy beside
+            the compiled update at the acting batch size (5 observations, walker_mass's env count;
+            --acting 1,5 adds more; acting runs eager, so no size is a compile or a graph capture):
               full_update_ms = median wall ms of `agent.update` (after warm-up),
               wm_share       = wm_ms / full_update_ms, wm_ms = the median of the world-model part alone,
               peak_mem_mb    = torch.cuda.max_memory_allocated over that configuration,
@@ -286,7 +286,7 @@ def update_speed(preset: str, batch: int, length: int, precision: str, compile_:
 
         t0 = time.perf_counter()
         act()
-        out[f"acting_first_s_b{n}"] = round(time.perf_counter() - t0, 1)   # with compile: its compilation
+        out[f"acting_first_s_b{n}"] = round(time.perf_counter() - t0, 1)   # the first call (eager: no compile)
         out[f"acting_ms_b{n}"] = round(timed_ms(act, max(reps, 5), device), 2)
     if device.type == "cuda":
         out["peak_mem_mb"] = round(torch.cuda.max_memory_allocated() / 2**20)
@@ -595,8 +595,8 @@ def main(argv=None) -> int:
                    help="keep the inductor and Triton compile caches here (TORCHINDUCTOR_CACHE_DIR=DIR/inductor, "
                         "TRITON_CACHE_DIR=DIR/triton), so that a later run skips the kernel compiles")
     p.add_argument("--acting", default="5",
-                   help="the acting batch sizes the compile row times the compiled policy at (default 5, the "
-                        "env count of walker_mass; each size is one more compile and CUDA-graph capture)")
+                   help="the acting batch sizes the compile row times the policy at (default 5, the env count "
+                        "of walker_mass; the policy runs eager beside a compiled update: no compile per size)")
     p.add_argument("--child", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:

@@ -8,6 +8,8 @@
     python benchmarks/update_throughput.py --preset paper --precision auto --profile 15
     # how many aten ops one update dispatches outside compiled regions, eager and train.compile=true
     python benchmarks/update_throughput.py --preset small --count-ops [--compile]
+    # the same count without inductor's code generation (the regions are the same; seconds, not minutes)
+    python benchmarks/update_throughput.py --preset paper --count-ops --compile --compile-backend aot_eager
     # train.compile=true against eager, interleaved (the first, untimed update of the compiled side compiles)
     python benchmarks/update_throughput.py --preset paper --precision fp32 --compile-ab --rounds 3 --threads 1
     # backbone=drq: our DrQ update against RL-ViGen's algos/drq.py, and our PEAC-on-DrQ update
@@ -33,6 +35,7 @@ import resource
 import statistics
 import sys
 import time
+import types
 from typing import Callable, Dict
 
 import numpy as np
@@ -42,10 +45,12 @@ import harness  # noqa: F401  (the repository on sys.path)
 from harness import ceurl_image
 from harness.limit import add_allocator_option, apply_allocator, report_limit
 from harness.machine import cpu_model, load_average
+from harness.procs import close_sides, make_sides
 from harness.scripts import run_script, take_option
 from harness.timing import interleaved, warm_up
 from dreamer_peac.backbones.dreamer.agent import Agent  # noqa: E402
 from dreamer_peac.config import load_config  # noqa: E402
+from dreamer_peac.precision import resolve_precision, use_channels_last, use_channels_last_batches  # noqa: E402
 
 A, N, STATE_DIM = 6, 4, 24
 
@@ -78,16 +83,33 @@ def build_ours(args, precision: str, device, compile_: bool = None) -> Agent:
     return Agent(cfg, obs_space, A, N, device)
 
 
+def use_backend(backend: str) -> None:
+    """Every compiled region of ours uses `backend` (world_model.compile_options, which the agent reads)."""
+    from dreamer_peac.backbones.dreamer import world_model
+    world_model.compile_options = lambda device: dict(dynamic=False, backend=backend)
+
+
+def official_sizes(preset: str):
+    """None at the paper preset (the official config as it is); otherwise the official config resized to our
+    preset's sizes (ceurl_image.official_config's fields), so both sides run the same architecture."""
+    if preset == "paper":
+        return None
+    m = load_config([f"preset={preset}"])
+    return types.SimpleNamespace(deter=m.model.rssm.deter, hidden=m.model.rssm.hidden, stoch=m.model.rssm.stoch,
+                                 classes=m.model.rssm.classes, depth=m.model.encoder.cnn_depth,
+                                 layers=m.model.head_layers, units=m.model.head_units,
+                                 disc_units=m.method.disc_units, skill_units=m.method.skill_units,
+                                 num_embodiments=N, act_dim=A)
+
+
 def build_official_update(args, device) -> Callable[[], None]:
     """-> a closure running one official `agent.update` (real optimisers) on the same batch."""
     if (args.method, args.phase, args.obs) != ("dreamer", "train", "pixels"):
         raise SystemExit("--official compares method=dreamer phase=train obs=pixels only")
-    if args.preset != "paper":
-        raise SystemExit("--official runs the official sizes: use --preset paper")
     off = ceurl_image.load_official(args.official)
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        agent = ceurl_image.build_official(off, "dreamer", None, act_dim=A, device=device.type, precision=32,
-                                           num_embodiments=N)
+        agent = ceurl_image.build_official(off, "dreamer", official_sizes(args.preset), act_dim=A,
+                                           device=device.type, precision=32, num_embodiments=N)
     data = ceurl_image.official_batch(make_batch(args.batch, args.length, A, N, "pixels", STATE_DIM, device))
     data = {k: v.to(device) for k, v in data.items()}
     step = [0]
@@ -168,17 +190,7 @@ def count_ops(agent: Agent, batch) -> Dict[str, object]:
     return {"outside": sum(by_op.values()), "regions": regions, "by_op": by_op}
 
 
-def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    backbone = take_option(argv, "--backbone")
-    if backbone == "drq":
-        rc, _ = run_script("update_throughput_drq.py", argv)
-        if rc:
-            raise SystemExit(rc)
-        return
-    if backbone not in (None, "dreamer"):
-        raise SystemExit(f"--backbone {backbone!r}: choices dreamer, drq (ddpg: "
-                             "benchmarks/update_throughput_ddpg.py)")
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="paper", choices=["paper", "small", "cpu"])
     p.add_argument("--batch", type=int, default=16)
@@ -207,24 +219,88 @@ def main(argv=None):
     p.add_argument("--count-ops", action="store_true",
                    help="instead of timing: count the top-level aten ops of one update outside compiled "
                         "regions (count_ops), for the first precision, after --warmup updates")
+    p.add_argument("--compile-backend", default="",
+                   help="with --compile: torch.compile's backend for every region (e.g. aot_eager: dynamo and "
+                        "AOTAutograd cut the same regions as inductor but generate no code, so --count-ops "
+                        "counts the ops outside them in seconds instead of a long inductor compile)")
     p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate (CPU only)")
     add_allocator_option(p)
-    args = p.parse_args(argv)
-    apply_allocator(args.allocator)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    device = torch.device(args.device)
+    return p
+
+
+def precisions_of(args):
     precisions = [x for x in args.precision.split(",") if x]
     bad = [x for x in precisions if x not in ("auto", "fp32", "bf16", "fp16")]
     if bad or not precisions:
         raise SystemExit(f"--precision: {bad or 'empty'}; choose among auto,fp32,bf16,fp16")
-    batch = make_batch(args.batch, args.length, A, N, args.obs, STATE_DIM, device,
-                       reward=args.phase != "pretrain")
+    return precisions
 
-    sides: Dict[str, Callable[[], None]] = {}
-    for prec in precisions:
-        agent = build_ours(args, prec, device)
-        label = f"ours[{prec}={agent.precision}]" if prec == "auto" else f"ours[{agent.precision}]"
+
+def builders(args, device) -> Dict[str, Callable[[], Callable[[], None]]]:
+    """{side: a builder of that side's update closure} for the timing, in the order the sides are timed."""
+    batch = [None]
+
+    def the_batch():
+        if batch[0] is None:
+            batch[0] = make_batch(args.batch, args.length, A, N, args.obs, STATE_DIM, device,
+                                  reward=args.phase != "pretrain")
+        return batch[0]
+
+    def ours(prec, compile_=None, nchw=False):
+        def build():
+            agent = build_ours(args, prec, device, compile_=compile_)
+            if nchw:
+                agent.wm.channels_last = False
+            b = the_batch()
+            return lambda: agent.update(b)
+        return build
+
+    out: Dict[str, Callable[[], Callable[[], None]]] = {}
+    for prec in precisions_of(args):
+        resolved = resolve_precision(prec, device)
+        label = f"ours[{prec}={resolved}]" if prec == "auto" else f"ours[{resolved}]"
+        out[label] = ours(prec)
+        if args.compile_ab and not args.compile:
+            out[label[:-1] + ",compiled]"] = ours(prec, compile_=True)
+        if (args.nchw_batches and args.obs == "pixels" and resolved == "fp32" and use_channels_last_batches(device, resolved)
+                and not use_channels_last(device, resolved)):
+            out[label[:-1] + ",nchw]"] = ours(prec, nchw=True)
+    if args.official:
+        out["official[fp32]"] = lambda: build_official_update(args, device)
+    return out
+
+
+def build_side(name: str, argv) -> Callable[[], None]:
+    """One side's update closure, for a worker process (harness/procs.py)."""
+    args = parser().parse_args(argv)
+    return builders(args, torch.device(args.device))[name]()
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    backbone = take_option(argv, "--backbone")
+    if backbone == "drq":
+        rc, _ = run_script("update_throughput_drq.py", argv)
+        if rc:
+            raise SystemExit(rc)
+        return
+    if backbone not in (None, "dreamer"):
+        raise SystemExit(f"--backbone {backbone!r}: choices dreamer, drq (ddpg: "
+                             "benchmarks/update_throughput_ddpg.py)")
+    args = parser().parse_args(argv)
+    apply_allocator(args.allocator)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    precisions = precisions_of(args)
+    if args.compile_backend:
+        use_backend(args.compile_backend)
+    if args.count_ops or args.profile:
+        batch = make_batch(args.batch, args.length, A, N, args.obs, STATE_DIM, device,
+                           reward=args.phase != "pretrain")
+        agent = build_ours(args, precisions[0], device)
+        label = (f"ours[{precisions[0]}={agent.precision}]" if precisions[0] == "auto"
+                 else f"ours[{agent.precision}]")
         if args.count_ops:
             t = time.perf_counter()
             for _ in range(max(args.warmup, 1)):      # the first update compiles (train.compile)
@@ -238,22 +314,13 @@ def main(argv=None):
             print(f"compiled_region_calls={c['regions']}")
             print(f"aten_ops_outside_compiled={c['outside']}")
             return
-        if args.profile:
-            for _ in range(max(args.warmup, 1)):
-                agent.update(batch)
-            print(f"profile of one full update, {label}, preset={args.preset} batch={args.batch}x{args.length}")
-            profile(agent, batch, args.profile)
-            return
-        sides[label] = (lambda a: (lambda: a.update(batch)))(agent)
-        if args.compile_ab and not args.compile:
-            twin = build_ours(args, prec, device, compile_=True)
-            sides[label[:-1] + ",compiled]"] = (lambda a: (lambda: a.update(batch)))(twin)
-        if args.nchw_batches and agent.precision == "fp32" and agent.wm.channels_last and not agent.channels_last:
-            twin = build_ours(args, prec, device)
-            twin.wm.channels_last = False
-            sides[label[:-1] + ",nchw]"] = (lambda a: (lambda: a.update(batch)))(twin)
-    if args.official:
-        sides["official[fp32]"] = build_official_update(args, device)
+        for _ in range(max(args.warmup, 1)):
+            agent.update(batch)
+        print(f"profile of one full update, {label}, preset={args.preset} batch={args.batch}x{args.length}")
+        profile(agent, batch, args.profile)
+        return
+    sides = make_sides(builders(args, device), args.allocator, "update_throughput.py", argv,
+                       args.threads or torch.get_num_threads(), args.processes)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
     warm_up(sides, args.warmup)
@@ -288,6 +355,7 @@ def main(argv=None):
         for name in times:
             if name.startswith("ours"):
                 print(f"cpu_speedup[{name}]={ref_cpu / min(cpu[name]):.2f}")
+    close_sides(sides)
 
 
 if __name__ == "__main__":

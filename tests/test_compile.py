@@ -128,3 +128,70 @@ def test_compiled_update_matches_eager():
         assert c["regions"] >= 8                                 # 4 regions, forward and backward
         assert c["outside"] < e["outside"] / 2
     torch._dynamo.reset()
+
+
+@pytest.fixture
+def graph_backend(monkeypatch):
+    """train.compile with dynamo's aot_eager backend: the same regions and graph breaks as inductor (dynamo
+    and AOTAutograd trace them alike), but the graphs run as aten ops, so nothing is code-generated and a
+    tiny agent compiles in seconds. The regions' numbers are then the eager ones."""
+    import torch._dynamo
+    from dreamer_peac.backbones.dreamer import agent as agent_module
+    monkeypatch.setattr(world_model, "compile_options", lambda device: dict(dynamic=False, backend="aot_eager"))
+    monkeypatch.setattr(agent_module, "compiler_problem", lambda device_type: "")    # no C++ compile here
+    torch._dynamo.reset()
+    yield
+    torch._dynamo.reset()
+
+
+PEAC_LBS = ["method=peac_lbs", "phase=pretrain"]
+
+
+def test_method_and_behaviour_losses_are_compiled_regions(graph_backend):
+    """train.compile also compiles the method's world-model and auxiliary losses and the behaviour's score
+    (the imagined reward, lambda-returns, actor and critic losses): PEAC-LBS's discriminator CE, LBS head,
+    R_CE and the returns run inside compiled regions, with the eager losses and gradients."""
+    eager = tiny_agent(*PEAC_LBS)
+    compiled = tiny_agent(*PEAC_LBS, "train.compile=true")
+    compiled.nets.load_state_dict(eager.nets.state_dict())
+    assert set(compiled.nets.state_dict()) == set(eager.nets.state_dict())      # no compiled submodule
+    batch = tiny_batch()
+    del batch["reward"]
+    for seed in (1, 2):
+        l_e, g_e = _losses_and_grads(eager, batch, seed)
+        l_c, g_c = _losses_and_grads(compiled, batch, seed)
+        assert set(l_e) == set(l_c) and {"actor", "critic", "wm", "aux/lbs"} <= set(l_e)
+        for k in l_e:
+            assert _rel(l_c[k], l_e[k]) < 1e-5, (k, float(l_c[k]), float(l_e[k]))
+            for a, b in zip(g_c[k], g_e[k]):
+                assert _rel(a, b) < 1e-5, k
+    compiled.update(batch)
+    c, e = U.count_ops(compiled, batch), U.count_ops(eager, batch)
+    # 7 regions (encoder, decoder, observe, imagine, wm_losses, aux_losses, score), forward and backward
+    assert c["regions"] >= 14, c["regions"]
+    # the method's ops are inside: the discriminator's CE no longer dispatches op by op
+    op = "aten::cross_entropy_loss"                                # the discriminator's CE
+    assert c["by_op"].get(op, 0) == 0 and e["by_op"].get(op, 0) > 0
+    assert c["outside"] < e["outside"] / 3, (c["outside"], e["outside"])
+
+
+def test_acting_and_analysis_passes_compile_nothing(graph_backend):
+    """The compiled regions run only inside the update (gradients on): acting at batch sizes 1, 3 and 5,
+    evaluation and the feature passes of t-SNE run eager, so no new batch size is a new compile."""
+    from torch._dynamo.utils import counters
+    agent = tiny_agent("train.compile=true")
+    batch = tiny_batch()
+    agent.update(batch)
+    agent.update(batch)
+    graphs = counters["stats"]["unique_graphs"]
+    assert graphs > 0
+    for B in (1, 3, 5):
+        obs = dict(image=torch.randint(0, 256, (B, 3, 64, 64), dtype=torch.uint8),
+                   is_first=torch.ones(B, dtype=torch.bool), embodiment_id=torch.zeros(B, dtype=torch.long))
+        out, state = agent.policy(obs, mode="explore")
+        agent.policy(dict(obs, is_first=torch.zeros(B, dtype=torch.bool)), state, mode="eval")
+        assert out["action"].shape == (B, A)
+    with torch.no_grad():
+        agent.features(tiny_batch(B=3, T=5))
+    agent.update(batch)
+    assert counters["stats"]["unique_graphs"] == graphs

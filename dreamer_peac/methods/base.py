@@ -128,6 +128,12 @@ class Method(nn.Module):
         """{group name: loss} for `aux_groups()`. Detach the inputs you take from `post`."""
         return {}, {}
 
+    def compile_regions(self, opts) -> None:
+        """train.compile (the Dreamer's update): `wm_losses` and `aux_losses` as compiled regions, with the
+        world model's options (the reward is compiled with the behaviour's `score`, which calls it)."""
+        self.wm_losses = torch.compile(self.wm_losses, **opts)      # instance attributes: the class's
+        self.aux_losses = torch.compile(self.aux_losses, **opts)    # methods stay as they are
+
     # ---- 2. reward in imagination ------------------------------------------------------------
     def reward(self, traj: Dict[str, Any], wm) -> Tuple[Tensor, Metrics]:
         """(H+1, N) reward of each imagined state. Extrinsic (reward head) unless pre-training."""

@@ -193,6 +193,10 @@ class ChoreoBehavior(ActorCritic):
     def act(self, feat, extras, state, mode):
         return self.explorer.act(feat, {}, state, mode)
 
+    def compile_regions(self, opts) -> None:
+        """train.compile leaves both scores eager: each update passes them a new `_View` of the method,
+        which a compiled region would guard on and recompile for."""
+
     def losses(self, wm, method, start):
         skill_losses, skill_metrics = super().losses(wm, _View(method.skill_start, method.skill_reward), start)
         exp_losses, exp_metrics = self.explorer.losses(wm, _View(lambda s: {}, method.explore_reward), start)

@@ -56,11 +56,14 @@ class Agent:
             wm.encoder.to(memory_format=torch.channels_last)
             wm.decoder.to(memory_format=torch.channels_last)
         wm.channels_last = use_channels_last_batches(self.device, self.precision) and wm.obs_key == "image"
-        if cfg.train.compile:     # encoder, decoder, RSSM observe loop, imagination (WorldModel.compile_update)
-            problem = compiler_problem(self.device.type)
+        if cfg.train.compile:     # the update's regions: WorldModel.compile_update, then the method's and
+            problem = compiler_problem(self.device.type)     # the behaviour's losses with the same options
             if problem:
                 raise RuntimeError(f"train.compile=true: {problem}")
-            wm.compile_update(self.device)
+            opts = wm.compile_update(self.device)
+            for part in (method, behavior):
+                if hasattr(part, "compile_regions"):
+                    part.compile_regions(opts)
         self.groups = self._param_groups()
         self.optims = {name: self._adam(params, lr) for name, (params, lr) in self.groups.items()}
         self.scaler = make_scaler(self.device, self.precision)

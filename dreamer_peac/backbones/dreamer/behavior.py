@@ -107,6 +107,7 @@ class ActorCritic(SlowCritic, nn.Module):
         self.critic = ScalarHead(inp, m.head_layers, m.head_units)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.return_norm = StreamNorm(m.return_norm_momentum, enabled=m.return_norm)
+        self.compiled_score = None      # torch.compile(self.score) under train.compile (compile_regions)
 
     replay_spec: Dict = {}
 
@@ -140,6 +141,17 @@ class ActorCritic(SlowCritic, nn.Module):
 
         traj = imagine(wm, policy, start, m.horizon)
         traj["extras"], traj["embodiment_id"] = extras, start["embodiment_id"]
+        return wm.region(self.score, self.compiled_score)(wm, method, traj, extras)
+
+    def compile_regions(self, opts) -> None:
+        """train.compile: `score` (reward, returns, actor and critic losses) as a compiled region."""
+        self.compiled_score = torch.compile(self.score, **opts)
+
+    def score(self, wm, method, traj: Dict[str, Tensor], extras: Dict[str, Tensor]):
+        """The imagined trajectory's reward (the method's), lambda-returns and the actor and critic losses
+        -> ({"actor", "critic"}, metrics)."""
+        m = self.cfg
+        reinforce = m.actor_grad == "reinforce"
         reward, metrics = method.reward(traj, wm)                           # (H+1, N)
         reward = self.return_norm(reward.float())
         inp = cat_inputs(traj["feat"], extras, self.extra_order)           # (H+1, N, F+X)

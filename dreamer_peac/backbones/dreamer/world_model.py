@@ -94,19 +94,31 @@ class WorldModel(nn.Module):
         self.discount = ScalarHead(self.feat_dim, m.head_layers, m.head_units) if m.discount_head else None
         self.channels_last = False
         self.compiled_imagine = None     # behavior.imagine compiled, under train.compile (compile_update)
+        self.compiled_encoder = self.compiled_decoder = None    # their forwards, likewise
 
-    def compile_update(self, device) -> None:
+    def compile_update(self, device) -> Dict:
         """train.compile: compile the encoder, the decoder, the RSSM observe loop and the imagination rollout
-        (behavior.imagine, which every behaviour calls) with `compile_options(device)`. Each is one graph
-        with its loop unrolled (T = batch_length posterior steps, H = horizon prior steps); gradients flow
-        through them as through the eager code. The acting path (RSSM obs_step, actor) stays eager but for
-        the encoder."""
+        (behavior.imagine, which every behaviour calls) with `compile_options(device)` -> those options (the
+        agent compiles the method's and the behaviour's regions with them). Each is one graph with its loop
+        unrolled (T = batch_length posterior steps, H = horizon prior steps); gradients flow through them as
+        through the eager code. Every compiled region runs only where gradients are on (the update); acting,
+        evaluation and analysis passes (no grad, batches of any size) run the eager modules, so a new
+        acting or evaluation batch size is never a new compile (nor, on CUDA, a new graph capture)."""
         from .behavior import imagine
         opts = compile_options(device)
-        self.encoder.compile(**opts)
-        self.decoder.compile(**opts)
+        # compiled forwards of the modules (functions, not submodules: the state_dict keys stay as they are)
+        self.compiled_encoder = torch.compile(self.encoder.forward, **opts)
+        self.compiled_decoder = torch.compile(self.decoder.forward, **opts)
         self.rssm.compiled_observe = torch.compile(self.rssm.observe, **opts)
         self.compiled_imagine = torch.compile(imagine, **opts)
+        return opts
+
+    @staticmethod
+    def region(eager, compiled):
+        """`compiled` inside an update (gradients on, not already being compiled), else `eager`."""
+        if compiled is not None and torch.is_grad_enabled() and not torch.compiler.is_compiling():
+            return compiled
+        return eager
 
     # ---- observations ------------------------------------------------------------------------------
     def preprocess(self, obs: Tensor) -> Tensor:
@@ -121,7 +133,7 @@ class WorldModel(nn.Module):
         """Preprocessed obs (N, *obs_shape) -> embedding (N, E); all B*T frames in one conv pass."""
         if x.dim() == 4 and self._channels_last(x.shape[0]):
             x = x.contiguous(memory_format=torch.channels_last)
-        return self.encoder(x)
+        return self.region(self.encoder, self.compiled_encoder)(x)
 
     def observe(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
         """Posterior states of a batch: feat (B,T,F), deter, stoch, post/prior logits, obs (B,T,...)."""
@@ -153,7 +165,7 @@ class WorldModel(nn.Module):
 
     def decode(self, feat: Tensor) -> Tensor:
         """(N, F) -> reconstruction mean (N, *obs_shape); all B*T at once."""
-        out = self.decoder(feat, channels_last=self._channels_last(feat.shape[0]))
+        out = self.region(self.decoder, self.compiled_decoder)(feat, channels_last=self._channels_last(feat.shape[0]))
         return out.reshape(out.shape[0], *self.obs_shape)
 
     # ---- loss ----------------------------------------------------------------------------------

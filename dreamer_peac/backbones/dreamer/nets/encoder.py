@@ -37,7 +37,9 @@ class ConvEncoder(nn.Module):
         patches = torch.stack([x[:, :, i * s:i * s + k, j * s:j * s + k].flatten(1)       # (N, Cin*k*k)
                                for i in range(n_out) for j in range(n_out)], 1)            # (N, L, Cin*k*k)
         out = F.linear(patches, last.weight.flatten(1).to(patches.dtype), last.bias.to(patches.dtype))
-        return F.elu(out).transpose(1, 2).flatten(1)          # (N, Cout*L), the (C, H, W) order of a conv
+        # (N, Cout*L), the (C, H, W) order of a conv; the ELU (elementwise) after the reordering copy, so its
+        # backward sees a contiguous gradient (under AOTAutograd a transposed one broke a view: aot_eager)
+        return F.elu(out.transpose(1, 2).flatten(1))
 
 
 class MLPEncoder(nn.Module):
