@@ -15,7 +15,9 @@ What goes in:
   requirements of pyproject.toml, which `pip install --no-index` needs to build the project), resolved
   for the target's Python and platform with pip's resolver (`pip install --dry-run --report`), then
   downloaded one by one with `pip download --only-binary=:all: --no-deps --platform ... --python-version
-  ...`, so a wheel is never built here for a machine it was not built for;
+  ...`, so a wheel is never built here for a machine it was not built for; a requirement that the index
+  has only as an sdist (rliable 1.2.0) is built here into a wheel only when that wheel is pure Python
+  (py3-none-any, the same file on every machine; the manifest's `built_from_sdist`), else it is an error;
 * minus what the target already has: torch is never bundled (the node's CUDA torch is used, a CUDA wheel
   is GBs), and `--have FILE` (the node's `python -m pip list --format=freeze`) names the rest. A package
   the node has is left out, with everything only it needs, when the node's version satisfies every
@@ -192,25 +194,61 @@ def pip(*args: str, quiet: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+PURE_WHEEL = re.compile(r"-py(2\.py)?3-none-any\.whl$")
+NO_MATCH = re.compile(r"No matching distribution found for ([A-Za-z0-9][A-Za-z0-9_.\-]*(?:[<>=!~]=?[^\s;,]+)?)")
+
+
+def build_pure_wheel(spec: str, dest: Path) -> Path:
+    """A requirement that has only an sdist on the index (rliable 1.2.0, for one): its wheel, built here,
+    put in `dest`. Kept only if it is pure Python (py3-none-any: the same file on every machine); an sdist
+    that builds a platform wheel is an error, as a wheel built here would be for this machine only."""
+    name = re.split(r"[<>=!~]", spec, 1)[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = pip("wheel", "--no-deps", "--no-binary", name, "--wheel-dir", tmp, spec)
+        if proc.returncode != 0:
+            raise BundleError(f"{spec} has no wheel for the target, and building one from its sdist failed:\n"
+                              + proc.stdout.strip()[-1500:])
+        built = sorted(Path(tmp).glob("*.whl"))
+        if len(built) != 1 or not PURE_WHEEL.search(built[0].name):
+            raise BundleError(f"{spec} has no wheel for the target, and its sdist builds "
+                              f"{[b.name for b in built]}, not a pure-Python (py3-none-any) wheel: build it on a "
+                              "machine like the node and pass it with --find-links")
+        dest.mkdir(parents=True, exist_ok=True)
+        return Path(shutil.copy(built[0], dest))
+
+
 def resolve(reqs: Sequence[str], python_version: str, platforms: Sequence[str],
-            constraints: Dict[str, str]) -> Tuple[dict, bool]:
+            constraints: Dict[str, str], local: Optional[Path] = None, log=print) -> Tuple[dict, bool]:
     """pip's resolution of `reqs` for the target (nothing installed, nothing downloaded but metadata).
-    Tries with the node's versions as constraints first; if that cannot be resolved, without.
+    Tries with the node's versions as constraints first; if that cannot be resolved, without. A
+    requirement with no wheel on the index gets one built from its sdist into `local` when it is pure
+    Python (`build_pure_wheel`), and the resolution is tried again with `local` as a find-links folder.
     -> (pip's installation report, whether the constraints held)."""
+    built: Set[str] = set()
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         cons = Path(tmp) / "node-constraints.txt"
         cons.write_text("".join(f"{n}=={v.split('+')[0]}\n" for n, v in sorted(constraints.items())))
-        base = ["install", "--dry-run", "--ignore-installed", "--quiet", "--target", str(Path(tmp) / "t"),
-                "--report", str(report), *target_args(python_version, platforms)]
-        attempts = [(["-c", str(cons)], True)] if constraints else []
-        attempts.append(([], False))
-        err = ""
-        for extra, constrained in attempts:
-            proc = pip(*base, *extra, *reqs)
-            if proc.returncode == 0:
-                return json.loads(report.read_text()), constrained
-            err = proc.stdout.strip()[-1500:]
+        while True:
+            base = ["install", "--dry-run", "--ignore-installed", "--quiet", "--target", str(Path(tmp) / "t"),
+                    "--report", str(report), *target_args(python_version, platforms)]
+            if local is not None and local.is_dir():
+                base += ["--find-links", str(local)]
+            attempts = [(["-c", str(cons)], True)] if constraints else []
+            attempts.append(([], False))
+            err, missing = "", None
+            for extra, constrained in attempts:
+                proc = pip(*base, *extra, *reqs)
+                if proc.returncode == 0:
+                    return json.loads(report.read_text()), constrained
+                err = proc.stdout.strip()[-1500:]
+                m = NO_MATCH.search(proc.stdout)
+                missing = missing or (m.group(1) if m else None)
+            if local is None or missing is None or missing in built:
+                break
+            wheel = build_pure_wheel(missing, local)
+            built.add(missing)
+            log(f"{missing}: no wheel on the index; built the pure-Python {wheel.name} from its sdist")
         raise BundleError(f"pip could not resolve the requirements for Python {python_version} on "
                           f"{platforms[0] if platforms else '?'}:\n{err}")
 
@@ -335,10 +373,11 @@ def slim_wheel(path: Path) -> dict:
 
 
 def download_wheels(pins: Dict[str, str], dest: Path, python_version: str, platforms: Sequence[str]) -> None:
+    """The wheels of `pins` into `dest` (wheels built from sdists are in `dest` already: its find-links)."""
     if not pins:
         return
     proc = pip("download", "--no-deps", "--quiet", "--dest", str(dest), *target_args(python_version, platforms),
-               *[f"{n}=={v}" for n, v in sorted(pins.items())])
+               "--find-links", str(dest), *[f"{n}=={v}" for n, v in sorted(pins.items())])
     if proc.returncode != 0:
         raise BundleError("pip download failed:\n" + proc.stdout.strip()[-1500:])
     got = {wheel_name(p.name) for p in dest.glob("*.whl")}
@@ -437,7 +476,9 @@ def build(out: Path, python_version: str, platforms: Sequence[str], slim: bool, 
     log(f"resolving {len(reqs)} requirements for CPython {python_version} on {platforms[0]}"
         f"{' (+%d older tags)' % (len(platforms) - 1) if len(platforms) > 1 else ''} ...")
     constraints = {n: v for n, v in have.items() if v}
-    report, constrained = resolve(reqs, python_version, platforms, constraints)
+    wheels_dir, debs_dir = out / "wheels", out / "debs"
+    report, constrained = resolve(reqs, python_version, platforms, constraints, local=wheels_dir, log=log)
+    from_sdist = sorted(wheel_name(p.name) for p in wheels_dir.glob("*.whl")) if wheels_dir.is_dir() else []
     if constraints and not constrained:
         log("note: the node's versions (--have) could not all be kept; resolved without them, and each "
             "package the node has is checked against the resolved requirements")
@@ -447,8 +488,10 @@ def build(out: Path, python_version: str, platforms: Sequence[str], slim: bool, 
     pins.update(build_pins)
     for n in build_pins:
         reused.pop(n, None)
-    wheels_dir, debs_dir = out / "wheels", out / "debs"
-    wheels_dir.mkdir(parents=True)
+    wheels_dir.mkdir(parents=True, exist_ok=True)
+    for p in wheels_dir.glob("*.whl"):          # built from an sdist but not in the final set
+        if wheel_name(p.name) not in pins:
+            p.unlink()
     log(f"downloading {len(pins)} wheels (the node has {len(reused)} of the requirements) ...")
     download_wheels(pins, wheels_dir, python_version, platforms)
     wheels = []
@@ -476,7 +519,7 @@ def build(out: Path, python_version: str, platforms: Sequence[str], slim: bool, 
         never_bundled=list(NEVER_BUNDLED), have_file=str(have_file) if have_file else None,
         reused={n: dict(node_version=v, required=s) for n, (v, s) in sorted(reused.items())},
         replaced={n: dict(node_version=a, bundled=b, required=s) for n, (a, b, s) in sorted(replaced.items())},
-        wheels=wheels, debs=deb_entries, debs_from=distribution() if debs else None, total_bytes=total,
+        wheels=wheels, built_from_sdist=[n for n in from_sdist if n in pins], debs=deb_entries, debs_from=distribution() if debs else None, total_bytes=total,
         pip=pip("--version").stdout.strip())
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     for n, (a, b, s) in sorted(replaced.items()):

@@ -397,3 +397,24 @@ def test_project_requirements_and_the_full_extra():
     assert "'.[full,dev]'" in (ROOT / "setup.sh").read_text()
     with pytest.raises(bundle.BundleError, match="setup.cfg has the extras"):
         bundle.project_requirements(["nope"])
+
+
+def test_a_requirement_with_only_an_sdist_is_named_and_only_a_pure_wheel_is_kept(tmp_path, monkeypatch):
+    """The resolver's 'No matching distribution' line names the requirement to build from its sdist; the
+    wheel built from it is kept only when pure Python (the same file on every machine)."""
+    out = ("ERROR: Could not find a version that satisfies the requirement rliable==1.2.0 (from versions: 1.0.8)\n"
+           "ERROR: No matching distribution found for rliable==1.2.0\n")
+    assert bundle.NO_MATCH.search(out).group(1) == "rliable==1.2.0"
+    assert bundle.NO_MATCH.search("No matching distribution found for foo_bar").group(1) == "foo_bar"
+    assert bundle.PURE_WHEEL.search("rliable-1.2.0-py3-none-any.whl")
+    assert bundle.PURE_WHEEL.search("six-1.17.0-py2.py3-none-any.whl")
+    assert not bundle.PURE_WHEEL.search("numpy-2.4.6-cp311-cp311-linux_x86_64.whl")
+
+    def fake_pip(*args, quiet=True):               # `pip wheel` built a platform wheel from the sdist
+        d = Path(args[args.index("--wheel-dir") + 1])
+        (d / "fastthing-1.0-cp311-cp311-linux_x86_64.whl").write_bytes(b"")
+        return subprocess.CompletedProcess(args, 0, "", "")
+    monkeypatch.setattr(bundle, "pip", fake_pip)
+    with pytest.raises(bundle.BundleError, match="not a pure-Python"):
+        bundle.build_pure_wheel("fastthing==1.0", tmp_path / "w")
+    assert not (tmp_path / "w").exists()
