@@ -43,7 +43,7 @@ import torch
 
 import harness  # noqa: F401  (the repository on sys.path)
 from harness import ceurl_image
-from harness.limit import add_allocator_option, apply_allocator, report_limit
+from harness.limit import add_allocator_option, apply_allocator, gemm_rates, report_limit
 from harness.machine import cpu_model, load_average
 from harness.procs import close_sides, make_sides
 from harness.scripts import run_script, take_option
@@ -223,6 +223,9 @@ def parser() -> argparse.ArgumentParser:
                    help="with --compile: torch.compile's backend for every region (e.g. aot_eager: dynamo and "
                         "AOTAutograd cut the same regions as inductor but generate no code, so --count-ops "
                         "counts the ops outside them in seconds instead of a long inductor compile)")
+    p.add_argument("--adam", default="device", choices=["device", "foreach", "fused"],
+                   help="the agent's Adam implementation: device (precision.adam_options: fused on CUDA, foreach "
+                        "on the CPU), or foreach / fused on any device (e.g. the CUDA choice counted on a CPU)")
     p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate (CPU only)")
     add_allocator_option(p)
     return p
@@ -295,6 +298,9 @@ def main(argv=None):
     precisions = precisions_of(args)
     if args.compile_backend:
         use_backend(args.compile_backend)
+    if args.adam != "device":
+        from dreamer_peac.backbones.dreamer import agent as agent_module
+        agent_module.adam_options = lambda device, kind=args.adam: {kind: True}
     if args.count_ops or args.profile:
         batch = make_batch(args.batch, args.length, A, N, args.obs, STATE_DIM, device,
                            reward=args.phase != "pretrain")
@@ -323,6 +329,8 @@ def main(argv=None):
                        args.threads or torch.get_num_threads(), args.processes)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
+    if device.type == "cpu" and not args.no_flops:    # the GEMM rate before the rounds too (best_gemm_rates)
+        gemm_rates(threads=torch.get_num_threads())
     warm_up(sides, args.warmup)
     print(f"cpu: {cpu_model()}; torch {torch.__version__}")
     print(f"device={device} preset={args.preset} batch={args.batch}x{args.length} threads={torch.get_num_threads()} "

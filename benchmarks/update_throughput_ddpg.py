@@ -38,7 +38,7 @@ import torch
 import harness  # noqa: F401  (the repository on sys.path)
 from harness import ceurl_state as O
 from harness import ddpg_parity as P
-from harness.limit import add_allocator_option, apply_allocator, report_limit
+from harness.limit import add_allocator_option, apply_allocator, gemm_rates, report_limit
 from harness.machine import cpu_name, load_average
 from harness.procs import close_sides, make_sides
 from harness.timing import interleaved, warm_up
@@ -136,6 +136,8 @@ def main(argv=None) -> Dict[str, float]:
     off = args.official or None
     sides = make_sides(builders(args), args.allocator, "update_throughput_ddpg.py", argv, args.threads,
                        args.processes)
+    if not args.no_flops:                             # the GEMM rate before the rounds too (best_gemm_rates)
+        gemm_rates(threads=args.threads)
     warm_up(sides, args.warmup, quiet=True)
     print(f"rounds={args.rounds} reps={args.reps} (interleaved)")
     t = interleaved(sides, args.rounds, args.reps, faults=True)

@@ -41,7 +41,7 @@ import torch
 
 import harness  # noqa: F401  (the repository on sys.path)
 from harness import rlvigen as P
-from harness.limit import add_allocator_option, apply_allocator, report_limit
+from harness.limit import add_allocator_option, apply_allocator, gemm_rates, report_limit
 from harness.machine import cpu_model, load_average
 from harness.procs import close_sides, make_sides
 from harness.timing import interleaved, warm_up
@@ -130,6 +130,8 @@ def main(argv=None) -> Dict[str, float]:
           f"{P.SIZE},{P.SIZE}) uint8, {P.ACT} actions, PEAC history {HISTORY}")
     sides = make_sides(builders(args), args.allocator, "update_throughput_drq.py", argv, args.threads,
                        args.processes)
+    if not args.no_flops:                             # the GEMM rate before the rounds too (best_gemm_rates)
+        gemm_rates(threads=args.threads)
     warm_up(sides, args.warmup)
     print(f"rounds={rounds} reps={args.reps} (interleaved)")
     t = interleaved(sides, rounds, args.reps, faults=True)

@@ -38,7 +38,20 @@ def gemm_rates(n: int = 2048, threads: int = 1, calls: int = 5) -> Dict[str, flo
     finally:
         torch.set_num_threads(before)
     flops = 2.0 * n ** 3
-    return {"wall": flops / wall, "cpu": flops / max(cpu, 1e-9)}
+    out = {"wall": flops / wall, "cpu": flops / max(cpu, 1e-9)}
+    seen = _BEST.setdefault((n, threads), {"wall": 0.0, "cpu": 0.0})
+    for k, v in out.items():
+        seen[k] = max(seen[k], v)
+    return out
+
+
+_BEST: Dict[tuple, Dict[str, float]] = {}      # (n, threads) -> the fastest rates measured in this process
+
+
+def best_gemm_rates(n: int = 2048, threads: int = 1) -> Dict[str, float]:
+    """The fastest rates of every `gemm_rates(n, threads)` so far in this process (a benchmark measures
+    before its rounds and after them: a rate that another process on the machine slowed once is not kept)."""
+    return dict(_BEST[(n, threads)])
 
 
 def gemm_rate(n: int = 2048, threads: int = 1, calls: int = 5) -> float:
@@ -87,9 +100,14 @@ def limit_lines(flops: Dict[str, int], best_ms: Dict[str, float], rate: float, t
 def report_limit(sides: Dict[str, Callable[[], object]], best_ms: Dict[str, float], threads: int,
                  best_cpu_ms: Optional[Dict[str, float]] = None, names: Sequence[str] = ()) -> Dict[str, float]:
     """Count each side's FLOPs (one more call each, after the timing), measure the GEMM rate, print
-    `limit_lines`. -> {gemm_fraction[<side>]: fraction (wall)}."""
+    `limit_lines` against the fastest GEMM rate of this process (`best_gemm_rates`: a benchmark also
+    measures it before its rounds with `gemm_rates`). -> {gemm_fraction[<side>]: fraction (wall)}."""
     flops = {n: update_flops(sides[n]) for n in (names or sides)}
-    rates = gemm_rates(threads=threads)
+    now = gemm_rates(threads=threads)
+    rates = best_gemm_rates(threads=threads)
+    if rates["wall"] > now["wall"] * 1.02:
+        print(f"fp32 GEMM rate now {now['wall'] / 1e9:.1f} GFLOP/s wall; the fastest measured in this run "
+              f"(before the rounds) is used", flush=True)
     for line in limit_lines(flops, best_ms, rates["wall"], threads, best_cpu_ms, rates["cpu"]):
         print(line, flush=True)
     return {f"gemm_fraction[{n}]": f / (best_ms[n] / 1000) / rates["wall"] for n, f in flops.items()}
