@@ -165,7 +165,17 @@ def test_method_and_behaviour_losses_are_compiled_regions(graph_backend):
             assert _rel(l_c[k], l_e[k]) < 1e-5, (k, float(l_c[k]), float(l_e[k]))
             for a, b in zip(g_c[k], g_e[k]):
                 assert _rel(a, b) < 1e-5, k
-    compiled.update(batch)
+    # full updates (backward, Adam, the running normalisers the regions set and the agent commits) stay
+    # the eager ones: the regions run the same aten ops under this backend
+    from dreamer_peac.backbones.dreamer.nets import StreamNorm
+    for seed in (3, 4):
+        for agent in (eager, compiled):
+            torch.manual_seed(seed)
+            agent.update({k: v.clone() for k, v in batch.items()})
+    mags = [[float(m.mag) for m in a.nets.modules() if isinstance(m, StreamNorm)] for a in (eager, compiled)]
+    assert mags[0] == mags[1] and any(m != 1.0 for m in mags[0]), mags
+    for a, b in zip(compiled.nets.parameters(), eager.nets.parameters()):
+        assert _rel(a.detach(), b.detach()) < 1e-5
     c, e = U.count_ops(compiled, batch), U.count_ops(eager, batch)
     # 7 regions (encoder, decoder, observe, imagine, wm_losses, aux_losses, score), forward and backward
     assert c["regions"] >= 14, c["regions"]
