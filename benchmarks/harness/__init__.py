@@ -1,5 +1,6 @@
 """The shared floor of benchmarks/: what more than one benchmark needs, so that each script is its question
-and its table. No module here imports a benchmark script.
+and its table. No module here imports a benchmark script (procs' worker loads one by its path, in a worker
+process of its own, to run one side of it).
 
 - machine: the CPU model, the torch description, the load average, the commit;
 - timing: interleaved rounds of two or more sides (wall-clock, process CPU time, page faults), warm-up;
