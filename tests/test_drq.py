@@ -248,7 +248,7 @@ def test_methods_on_drq_and_refusals():
 # ---- a tiny Robosuite run --------------------------------------------------------------------------
 @pytest.mark.parametrize("method", ["peac", "icm"])
 def test_robosuite_pretrain_finetune_eval(tmp_path, method):
-    pytest.importorskip("envs.robosuite_env")
+    pytest.importorskip("robosuite")
     from dreamer_peac.cli import main
 
     common = ["backbone=drq", "preset=tiny", "env.suite=robosuite_lift", "env.episode_frames=20",
@@ -277,7 +277,7 @@ def test_robosuite_protocol_fine_tunes_on_jaco_and_the_report_keeps_both_columns
     fine-tuning on the three arms (evaluated on them and zero-shot on Jaco) and the one on Jaco alone, both
     from the budget snapshot with the same budget; PEAC's discriminator keeps its 3 arms and trains past
     Jaco's rows. The report has the fine-tuned and the zero-shot Jaco columns, named apart."""
-    pytest.importorskip("envs.robosuite_env")
+    pytest.importorskip("robosuite")
     import pandas as pd
 
     from dreamer_peac.analysis.report import run_report
@@ -324,7 +324,7 @@ def test_robosuite_protocol_fine_tunes_on_jaco_and_the_report_keeps_both_columns
 def test_robosuite_world_frame_and_opposed_layout_as_rlvigen():
     """configs/drq/backbone.yaml builds the envs as RL-ViGen's robosuite 1.4 does: OSC deltas in the world
     frame, TwoArmPegInHole's arms facing each other; the defaults stay robosuite 1.5's."""
-    pytest.importorskip("envs.robosuite_env")
+    pytest.importorskip("robosuite")
     from dreamer_peac.trainer import env_factory
 
     cfg = load_config(["backbone=drq", "env.suite=robosuite_peg_in_hole"])

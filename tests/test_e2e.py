@@ -133,6 +133,7 @@ def test_bad_input_errors_before_compute(tmp_path, capsys):
 
 
 def test_robosuite_lift_pretrain_finetune_eval_covers_jaco(tmp_path):
+    pytest.importorskip("robosuite")
     rs = ["preset=small", "env.suite=robosuite_lift", "env.episode_frames=40", "train.batch_size=4",
           "train.batch_length=8", "train.train_every=40", "train.log_every=80", "train.replay_capacity=20000",
           "model.horizon=4", "logger.progress=false", "logger.tensorboard=false"]

@@ -3,6 +3,7 @@ import pytest
 
 # the demo extra (imageio) is optional on a bare GPU node (setup.sh --offline): skip there
 imageio = pytest.importorskip("imageio.v2")
+pytest.importorskip("cv2")                   # opencv-python or opencv-python-headless
 
 from envs import demo, get_suite  # noqa: E402
 

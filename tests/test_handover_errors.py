@@ -127,6 +127,16 @@ RUNS_ROBOSUITE = {"robosuite": {"dreamer", "drq"}}
 ONLY_KINDS = {"ppo": {"a1"}}     # PPO steps batched A1 envs only (backbones/ppo/vec_env.py)
 
 
+def needs_suite_packages(kind):
+    """Skip where the suite's optional packages are absent (the robosuite and a1 extras)."""
+    if kind == "robosuite":
+        pytest.importorskip("robosuite")
+    if kind == "a1":
+        from envs.a1 import assets_available
+        if not assets_available():
+            pytest.skip("A1 assets missing: pip install 'pybullet==3.2.7'")
+
+
 def expected_to_run(backbone, kind):
     return backbone in RUNS_ROBOSUITE.get(kind, set(BACKBONES)) and kind in ONLY_KINDS.get(backbone, {kind})
 
@@ -137,6 +147,8 @@ def test_every_backbone_suite_pair_builds_its_first_env_or_is_refused(tmp_path, 
     words = [f"backbone={backbone}", *SIZE[backbone], "method=peac", f"env.suite={suite}"]
     spec = envs.get_suite(suite)
     expect_ok = expected_to_run(backbone, spec.kind)
+    if expect_ok:
+        needs_suite_packages(spec.kind)
     try:
         cfg = load_config(PHASE_DEFAULTS["pretrain"] + words)
         check_run(cfg)

@@ -3,6 +3,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 import torch
 
 from dreamer_peac.config import LoggerConfig
@@ -58,6 +59,7 @@ def test_tensorboard_events_hold_the_scalars(tmp_path):
 
 
 def test_wandb_defaults_to_offline_inside_run_folder(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")              # the wandb extra
     home = tmp_path / "home"
     home.mkdir()
     monkeypatch.setenv("HOME", str(home))                 # no ~/.netrc login

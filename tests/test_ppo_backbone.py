@@ -8,6 +8,10 @@ import pytest
 import torch
 
 from dreamer_peac.cli import main
+from envs.a1 import assets_available
+
+# the runs step real A1 envs: the robot's URDF and meshes come with the a1 extra (pybullet_data)
+needs_a1 = pytest.mark.skipif(not assets_available(), reason="A1 assets missing: pip install 'pybullet==3.2.7'")
 
 TINY = ["preset=tiny", "ppo.terrain_levels=2", "ppo.terrain_tracks=2", "ppo.nthread=1",
         "logger.progress=false", "logger.tensorboard=false", "train.log_every=192"]
@@ -34,6 +38,7 @@ def test_registry_row_and_methods():
     assert "ppo" in registry.backbones_of("peac")
 
 
+@needs_a1
 def test_pretrain_finetune_eval_through_the_cli(pretrained, tmp_path):
     metrics = _records(pretrained / "metrics.jsonl")
     assert any("method/context_ce" in m and "ppo/surrogate_loss" in m for m in metrics)
@@ -60,6 +65,7 @@ def test_pretrain_finetune_eval_through_the_cli(pretrained, tmp_path):
     assert "embodiments [3]" in (ev / "run.log").read_text()          # per-embodiment fine-tuning
 
 
+@needs_a1
 def test_handover_copies_actor_critic_only(pretrained):
     from dreamer_peac.backbones.registry import get, make_agent
     from dreamer_peac.checkpoint import load_snapshot
@@ -81,6 +87,7 @@ def test_handover_copies_actor_critic_only(pretrained):
     assert not agent.ppo.optimizer.state                 # a fresh optimiser
 
 
+@needs_a1
 def test_resume_is_exact(tmp_path):
     words = ["pretrain", "backbone=ppo", "method=peac", "env.suite=a1_disabled", *TINY]
     straight, split = tmp_path / "straight", tmp_path / "split"

@@ -12,6 +12,7 @@ from envs import get_suite, make_env
 from envs.actions import ActionProjector
 from envs.registry import EmbodimentSpec
 
+pytest.importorskip("robosuite")      # the robosuite extra (absent on a bare GPU node: setup.sh --offline)
 rse = pytest.importorskip("envs.robosuite_env")
 
 SUITES = {"robosuite_door": "door", "robosuite_lift": "lift", "robosuite_peg_in_hole": "peg_in_hole"}
