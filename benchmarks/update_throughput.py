@@ -239,8 +239,9 @@ def precisions_of(args):
     return precisions
 
 
-def builders(args, device) -> Dict[str, Callable[[], Callable[[], None]]]:
+def builders(args) -> Dict[str, Callable[[], Callable[[], None]]]:
     """{side: a builder of that side's update closure} for the timing, in the order the sides are timed."""
+    device = torch.device(args.device)
     batch = [None]
 
     def the_batch():
@@ -271,12 +272,6 @@ def builders(args, device) -> Dict[str, Callable[[], Callable[[], None]]]:
     if args.official:
         out["official[fp32]"] = lambda: build_official_update(args, device)
     return out
-
-
-def build_side(name: str, argv) -> Callable[[], None]:
-    """One side's update closure, for a worker process (harness/procs.py)."""
-    args = parser().parse_args(argv)
-    return builders(args, torch.device(args.device))[name]()
 
 
 def main(argv=None):
@@ -325,7 +320,7 @@ def main(argv=None):
         print(f"profile of one full update, {label}, preset={args.preset} batch={args.batch}x{args.length}")
         profile(agent, batch, args.profile)
         return
-    sides = make_sides(builders(args, device), args.allocator, "update_throughput.py", argv,
+    sides = make_sides(builders(args), args.allocator, "update_throughput.py", argv,
                        args.threads or torch.get_num_threads(), args.processes)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()

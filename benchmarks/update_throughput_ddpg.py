@@ -116,11 +116,6 @@ def builders(args) -> Dict[str, Callable[[], Callable[[], None]]]:
     return out
 
 
-def build_side(name: str, argv) -> Callable[[], None]:
-    """One side's update closure, for a worker process (harness/procs.py)."""
-    return builders(parser().parse_args(argv))[name]()
-
-
 def main(argv=None) -> Dict[str, float]:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)

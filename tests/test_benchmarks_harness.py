@@ -275,6 +275,7 @@ def test_run_script_passes_the_output_through(capfd):
 
 
 TOY_SIDE = '''
+import argparse
 import ctypes
 import time
 import torch
@@ -284,9 +285,17 @@ libc.malloc.restype = ctypes.c_void_p
 libc.free.argtypes = [ctypes.c_void_p]
 
 
-def build_side(name, argv):
-    size = int(argv[0]) << 20
+def parser():
+    p = argparse.ArgumentParser()
+    p.add_argument("mib", type=int)
+    return p
 
+
+def builders(args):
+    return {"ours/toy": lambda: side(args.mib << 20), "official/toy": lambda: side(args.mib << 20)}
+
+
+def side(size):
     def call():
         p = libc.malloc(size)             # above glibc's largest mmap threshold (32 MiB)
         ctypes.memset(p, 1, size)         # every page touched
@@ -337,7 +346,7 @@ def test_process_side_reports_a_worker_that_fails(tmp_path):
     from harness import procs
 
     toy = tmp_path / "broken_side.py"
-    toy.write_text("def build_side(name, argv):\n    raise ValueError('no such side')\n")
+    toy.write_text("def parser():\n    raise ValueError('no such side')\n\n\ndef builders(args):\n    pass\n")
     with pytest.raises(procs.WorkerError, match="exited with status"):
         procs.ProcessSide(str(toy), "ours/x", [], "tuned")
     with pytest.raises(ValueError, match="--allocator"):

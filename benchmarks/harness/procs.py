@@ -3,8 +3,9 @@
 The allocator setting (`dreamer_peac.allocator`) holds for a whole process, so "ours as it ships (tuned
 malloc) against the official as it ships (glibc's default)" cannot be timed in one process. Here each side
 lives in a worker process started once (`python benchmarks/harness/procs.py --worker ...`): the worker applies
-its allocator before anything else is imported, imports the benchmark script by its path, calls the script's
-`build_side(name, argv)` (argv: the benchmark's own command line) and then waits for commands on its stdin.
+its allocator before anything else is imported, imports the benchmark script by its path, builds the side
+as the script's own main does, `builders(parser().parse_args(argv))[name]()` (argv: the benchmark's own
+command line), and then waits for commands on its stdin.
 The parent's `ProcessSide` is a side like any other (`timing.interleaved` calls it): a call asks the worker
 for one timed call and returns what the worker measured there (`timing.Measured`: wall ms, the worker's CPU
 ms, its page faults), so the rounds stay interleaved (one side runs at a time) and the CPU time and the page
@@ -113,7 +114,7 @@ class ProcessSide:
 def make_sides(builders: Mapping[str, Callable[[], Side]], mode: str, script: str, argv: Sequence[str],
                threads: int = 1, processes: bool = False) -> Dict[str, Side]:
     """{name: side}: in this process (`builders[name]()`), or worker sides (`mode == "shipped"` or
-    `processes`), each running `script`'s `build_side(name, argv)` under `allocator_of(name, mode)`."""
+    `processes`), each building `script`'s side `name` from `argv` under `allocator_of(name, mode)`."""
     if mode not in MODES:
         raise ValueError(f"--allocator {mode!r}: choose among {', '.join(MODES)}")
     if mode != "shipped" and not processes:
@@ -139,8 +140,8 @@ def _load_script(script: str):
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
-    if not hasattr(mod, "build_side"):
-        raise AttributeError(f"{script} has no build_side(name, argv): it cannot run a side in a worker")
+    if not (hasattr(mod, "parser") and hasattr(mod, "builders")):
+        raise AttributeError(f"{script} has no parser() and builders(args): it cannot run a side in a worker")
     return mod
 
 
@@ -165,7 +166,8 @@ def worker(argv: Optional[List[str]] = None) -> int:
     line = allocator.apply(args.allocator)
     import torch
     torch.set_num_threads(args.threads)
-    fn = _load_script(args.script).build_side(args.side, rest)
+    mod = _load_script(args.script)
+    fn = mod.builders(mod.parser().parse_args(rest))[args.side]()
 
     def reply(obj) -> None:
         proto.write(json.dumps(obj) + "\n")
