@@ -21,7 +21,7 @@ from typing import Callable, Dict, Tuple
 import torch
 from torch import nn
 
-from .nets import Actor, ScalarHead, StreamNorm, unit_normal_nll
+from .nets import Actor, ScalarHead, StreamNorm, region, unit_normal_nll
 
 Tensor = torch.Tensor
 
@@ -58,8 +58,8 @@ def imagine(wm, policy: Callable[[Tensor, int], Tuple[Tensor, Dict[str, Tensor]]
     Under train.compile, `wm.compiled_imagine` (WorldModel.compile_update) is torch.compile of this function:
     the H-step rollout (RSSM prior and actor) runs as one graph, forward and backward, with static shapes;
     without grad (nothing trains on it) the eager loop runs."""
-    compiled = None if torch.compiler.is_compiling() else getattr(wm, "compiled_imagine", None)
-    if compiled is not None and torch.is_grad_enabled():
+    compiled = region(None, getattr(wm, "compiled_imagine", None))
+    if compiled is not None:
         return compiled(wm, policy, start, horizon)
     stoch, deter, feat = start["stoch"], start["deter"], start["feat"]
     feats, stochs, deters, actions, stats = [feat], [stoch], [deter], [], {}
@@ -141,7 +141,7 @@ class ActorCritic(SlowCritic, nn.Module):
 
         traj = imagine(wm, policy, start, m.horizon)
         traj["extras"], traj["embodiment_id"] = extras, start["embodiment_id"]
-        return wm.region(self.score, self.compiled_score)(wm, method, traj, extras)
+        return region(self.score, self.compiled_score)(wm, method, traj, extras)
 
     def compile_regions(self, opts) -> None:
         """train.compile: `score` (reward, returns, actor and critic losses) as a compiled region."""

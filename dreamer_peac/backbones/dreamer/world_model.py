@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .nets import (RSSM, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, ScalarHead, kl_balanced,
+from .nets import (RSSM, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, ScalarHead, kl_balanced, region,
                    preprocess_image, unit_normal_nll)
 from ...precision import CHANNELS_LAST_MIN_FRAMES
 
@@ -113,13 +113,6 @@ class WorldModel(nn.Module):
         self.compiled_imagine = torch.compile(imagine, **opts)
         return opts
 
-    @staticmethod
-    def region(eager, compiled):
-        """`compiled` inside an update (gradients on, not already being compiled), else `eager`."""
-        if compiled is not None and torch.is_grad_enabled() and not torch.compiler.is_compiling():
-            return compiled
-        return eager
-
     # ---- observations ------------------------------------------------------------------------------
     def preprocess(self, obs: Tensor) -> Tensor:
         """(..., *obs_shape) raw -> float model input (images in [-0.5, 0.5])."""
@@ -133,7 +126,7 @@ class WorldModel(nn.Module):
         """Preprocessed obs (N, *obs_shape) -> embedding (N, E); all B*T frames in one conv pass."""
         if x.dim() == 4 and self._channels_last(x.shape[0]):
             x = x.contiguous(memory_format=torch.channels_last)
-        return self.region(self.encoder, self.compiled_encoder)(x)
+        return region(self.encoder, self.compiled_encoder)(x)
 
     def observe(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
         """Posterior states of a batch: feat (B,T,F), deter, stoch, post/prior logits, obs (B,T,...)."""
@@ -165,7 +158,7 @@ class WorldModel(nn.Module):
 
     def decode(self, feat: Tensor) -> Tensor:
         """(N, F) -> reconstruction mean (N, *obs_shape); all B*T at once."""
-        out = self.region(self.decoder, self.compiled_decoder)(feat, channels_last=self._channels_last(feat.shape[0]))
+        out = region(self.decoder, self.compiled_decoder)(feat, channels_last=self._channels_last(feat.shape[0]))
         return out.reshape(out.shape[0], *self.obs_shape)
 
     # ---- loss ----------------------------------------------------------------------------------

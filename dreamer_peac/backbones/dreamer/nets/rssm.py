@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .compiled import region
 from .dists import onehot_mode, onehot_st_sample
 
 Tensor = torch.Tensor
@@ -106,8 +107,9 @@ class RSSM(nn.Module):
         """Posterior over a batch of sequences.
         embed (B,T,E), action (B,T,A) (action[:, t] led to obs t), is_first (B,T) bool.
         -> deter (B,T,D), stoch (B,T,S,C), post_logits (B,T,S,C), prior_logits (B,T,S,C)."""
-        if not torch.compiler.is_compiling() and self.compiled_observe is not None and torch.is_grad_enabled():
-            return self.compiled_observe(embed, action, is_first, state)
+        compiled = region(None, self.compiled_observe)
+        if compiled is not None:
+            return compiled(embed, action, is_first, state)
         B, T = embed.shape[:2]
         if state is None:
             state = self.initial(B, embed.device)
