@@ -128,7 +128,6 @@ def main(argv=None) -> Dict[str, float]:
     if args.profile:
         profile_peac(s, args.profile)
         return {}
-    off = args.official or None
     sides = make_sides(builders(args), args.allocator, "update_throughput_ddpg.py", argv, args.threads,
                        args.processes)
     if not args.no_flops:                             # the GEMM rate before the rounds too (best_gemm_rates)
@@ -153,7 +152,7 @@ def main(argv=None) -> Dict[str, float]:
     if not args.no_flops:
         out.update(report_limit(sides, {n: min(wall[n]) for n in sides}, args.threads,
                                 {n: min(cpu[n]) for n in sides}))
-    if off is not None:
+    if args.official:
         for m in methods:
             ratio = min(wall[f"official/{m}"]) / min(wall[f"ours/{m}"])
             cpu_ratio = min(cpu[f"official/{m}"]) / min(cpu[f"ours/{m}"])
