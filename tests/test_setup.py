@@ -232,6 +232,9 @@ def test_offline_bundle_small_scale(test_user):
         subprocess.run([SYSTEM_PYTHON, "-m", "venv", "--without-pip", str(node)], check=True)
         import site
         main_site = [p for p in site.getsitepackages() if p.startswith(sys.prefix)][0]
+        if as_user(test_user, f"test -r {main_site} -a -x {main_site}", work, {}, timeout=60).returncode:
+            pytest.skip(f"{test_user} cannot read {main_site} (a folder above this checkout is private, e.g. a "
+                        "mktemp -d): the stand-in node python could not see this checkout's packages")
         (node / "lib" / f"python{minor}" / "site-packages" / "checkout.pth").write_text(
             f"import site; site.addsitedir({main_site!r})\n")
         subprocess.run(["chmod", "-R", "a+rX", str(node)], check=True)
