@@ -161,6 +161,35 @@ def test_context_gru_runs_over_the_history_from_zero():
     assert torch.allclose(m.head.weight @ m.head.weight.T, torch.eye(4), atol=1e-5)
 
 
+@pytest.mark.parametrize("batch,width,steps", [(7, 13, 3), (64, 64, 10), (9, 7, 4), (5, 16, 1)])
+def test_context_gru_first_step_is_torchs_cell_bit_for_bit(batch, width, steps):
+    """The first step skips W_hh @ 0: the logits and every gradient must equal nn.GRUCell's from a zero
+    state exactly (widths that are not a multiple of the vector length included: same layout, same
+    rounding), and with one step W_hh still gets torch's exact-zero gradient (the cell runs as it is)."""
+    torch.manual_seed(batch + width)
+    m = ContextGRU(5, 3, width, 4)
+    his_o, his_a, e = torch.randn(batch, steps, 5), torch.randn(batch, steps, 3), torch.randint(0, 4, (batch,))
+
+    def run(forward):
+        m.zero_grad(set_to_none=True)
+        logits = forward()
+        F.cross_entropy(logits, e).backward()
+        return [logits.detach()] + [p.grad for p in m.parameters()]
+
+    def torchs():
+        h = torch.zeros(batch, width)
+        for t in range(steps):
+            h = m.gru(torch.cat([his_o[:, t], his_a[:, t]], -1), h)
+        return m.head(torch.relu(h))
+
+    ref, ours = run(torchs), run(lambda: m(his_o, his_a))
+    assert m.skips_zero_state(steps) == (steps > 1)
+    assert all(torch.equal(a, b) for a, b in zip(ref, ours))
+    with torch.no_grad():
+        m.gru.weight_hh[0, 0] = float("inf")   # 0 * inf is nan in torch's cell: the skip must not hide it
+    assert not m.skips_zero_state(steps)
+
+
 def test_r_ce_on_a_hand_built_history():
     cfg = tiny_cfg()
     agent = DDPGAgent(cfg, OBS, 2, 4, "cpu")

@@ -168,9 +168,34 @@ class ContextGRU(nn.Module):
     def forward(self, his_obs: Tensor, his_action: Tensor) -> Tensor:
         x = torch.cat([his_obs, his_action], -1)                     # (B,H,D+A)
         h = x.new_zeros(x.shape[0], self.gru.hidden_size)            # (B,W)
-        for t in range(x.shape[1]):
+        if self.skips_zero_state(x.shape[1]):
+            h = self.first_step(x[:, 0], h)
+        for t in range(int(self.skips_zero_state(x.shape[1])), x.shape[1]):
             h = self.gru(x[:, t], h)
         return self.head(torch.relu(h))
+
+    def skips_zero_state(self, steps: int) -> bool:
+        """Whether the first step runs as `first_step`: with a bias, finite weights (0 * inf is not 0) and a
+        later step, so that W_hh still gets a gradient (with H = 1 torch's cell gives it an exact zero
+        gradient, which Adam would still step on)."""
+        g = self.gru
+        return steps > 1 and g.bias_hh is not None and bool(torch.isfinite(g.weight_hh).all())
+
+    def first_step(self, x: Tensor, h: Tensor) -> Tensor:
+        """`self.gru(x, h)` for h = 0 (B,W), the same numbers bit for bit (forward and every gradient), without
+        its two products with the zero state: W_hh h + b_hh is b_hh exactly, and this step's W_hh gradient,
+        g^T h, is exactly zero. At width W and batch B that is 2 * 2B*W*3W FLOPs less (12.9 GFLOP of the
+        230 in the paper-size PEAC update). The rest is torch's GRU cell (aten/src/ATen/native/RNN.cpp
+        GRUCell), op for op and in the same layout, so its vector loops round alike:
+            r = sigmoid(h_r + i_r),  z = sigmoid(h_z + i_z),  n = tanh(i_n + h_n * r),  h' = (h - n) * z + n
+        with (i_r, i_z, i_n) = W_ih x + b_ih and (h_r, h_z, h_n) = b_hh, each (B,W)."""
+        g = self.gru
+        i_r, i_z, i_n = F.linear(x, g.weight_ih, g.bias_ih).unsafe_chunk(3, 1)
+        h_r, h_z, h_n = g.bias_hh.expand(x.shape[0], -1).contiguous().unsafe_chunk(3, 1)
+        r = h_r.add_(i_r).sigmoid_()
+        z = h_z.add_(i_z).sigmoid_()
+        n = i_n.add(h_n.mul_(r)).tanh_()
+        return (h - n).mul_(z).add_(n)
 
 
 class PEACState(StateMethod):
