@@ -8,7 +8,10 @@ import torch.nn.functional as F
 
 from dreamer_peac.backbones.dreamer.behavior import lambda_return
 from dreamer_peac.config import load_config
-from dreamer_peac.backbones.dreamer.nets import ConvDecoder, ConvEncoder, TruncNormal, kl_balanced, onehot_st_sample
+from dreamer_peac.backbones.dreamer.nets import (ConvDecoder, ConvEncoder, TruncNormal, kl_balanced, onehot_st_sample,
+                                                unit_normal_nll)
+from dreamer_peac.backbones.dreamer.nets.dists import _LOG_SQRT_2PI
+from dreamer_peac.backbones.dreamer.nets.encoder import preprocess_image
 from dreamer_peac.backbones.dreamer.world_model import WorldModel
 
 
@@ -130,3 +133,42 @@ def test_trunc_normal():
     d1 = TruncNormal(torch.full_like(grid, 0.3), torch.full_like(grid, 0.4))
     integral = d1.log_prob(grid).exp().mean() * 2
     assert integral.item() == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.parametrize("shape,event,channels_last", [((6, 3, 8, 8), 3, True), ((6, 3, 8, 8), 3, False),
+                                                       ((2, 5, 3, 7, 9), 3, False), ((4, 5, 11), 1, False)])
+@pytest.mark.parametrize("target_grad", [False, True])
+def test_unit_normal_nll_gradient_is_autograds_bit_for_bit(shape, event, channels_last, target_grad):
+    """The event NLL's own backward (-(g d), in the layout of d) equals autograd's chain through the same
+    forward exactly, for a non-uniform incoming gradient; a channels_last mean gets a channels_last
+    gradient; the forward is -log N(target; mean, 1) summed over the event."""
+    torch.manual_seed(len(shape) + event)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    mean0 = torch.randn(shape).contiguous(memory_format=fmt)
+    target0 = (torch.rand(shape) - 0.5).contiguous(memory_format=fmt)
+    weight = torch.rand(shape[:-event])
+    dims = tuple(range(-event, 0))
+
+    def run(nll):
+        mean, target = mean0.clone().requires_grad_(), target0.clone().requires_grad_(target_grad)
+        out = nll(mean, target)
+        (out * weight).sum().backward()
+        return out.detach(), mean.grad, target.grad
+
+    ref = run(lambda m, t: (0.5 * (t - m).square() + _LOG_SQRT_2PI).sum(dims))
+    ours = run(lambda m, t: unit_normal_nll(m, t, event))
+    for a, b in zip(ref, ours):
+        assert (a is None and b is None) or torch.equal(a, b)
+    assert ours[1].is_contiguous(memory_format=fmt)
+    normal = torch.distributions.Normal(mean0.double(), 1.0)
+    torch.testing.assert_close(ours[0].double(), -normal.log_prob(target0.double()).sum(dims), rtol=1e-5, atol=1e-5)
+
+
+def test_preprocess_image_values_and_a_float_input_left_as_it_is():
+    frames = torch.randint(0, 256, (4, 3, 8, 8), dtype=torch.uint8)
+    assert torch.equal(preprocess_image(frames), frames.float() / 255.0 - 0.5)
+    assert preprocess_image(frames).min() >= -0.5 and preprocess_image(frames).max() <= 0.5
+    floats = frames.float()
+    kept = floats.clone()
+    assert torch.equal(preprocess_image(floats), kept / 255.0 - 0.5)
+    assert torch.equal(floats, kept)                  # the in-place form only touches its own copy

@@ -11,9 +11,45 @@ _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
 def unit_normal_nll(mean: Tensor, target: Tensor, event_dims: int) -> Tensor:
-    """-log N(target; mean, 1), summed over the last `event_dims` dims. Returns the batch shape."""
+    """-log N(target; mean, 1), summed over the last `event_dims` dims. Returns the batch shape.
+
+    The sum reads the elements in memory order: a channels_last image (N,3,64,64) is reduced where it lies,
+    with no NCHW copy (on a contiguous tensor this is the flattened sum; channels_last adds the 12,288 pixels
+    in HWC order, which rounds otherwise: fp32, ~1e-7 relative). With equal shapes and an event, the
+    gradient is `_EventNLL`'s, the same numbers as autograd's chain, in the layout of `mean`."""
+    if event_dims and mean.shape == target.shape and torch.is_grad_enabled() and (
+            mean.requires_grad or target.requires_grad):
+        return _EventNLL.apply(mean, target, event_dims)
     nll = 0.5 * (target - mean).square() + _LOG_SQRT_2PI
-    return nll.flatten(-event_dims).sum(-1) if event_dims else nll
+    return nll.sum(tuple(range(-event_dims, 0))) if event_dims else nll
+
+
+class _EventNLL(torch.autograd.Function):
+    """sum over the last k dims of 0.5 (target - mean)^2 + log sqrt(2 pi), mean and target of one shape.
+
+    Backward, with d = target - mean and g the incoming gradient (batch shape, broadcast over the event):
+        d nll / d mean = -(g d),   d nll / d target = g d.
+    Autograd's chain through the same forward computes ((g * 0.5) * (2 d)) then a negation: scaling by 0.5
+    and by 2 is exact in floating point, so the two agree bit for bit (tests/test_agent_nets.py). Autograd's
+    chain broadcasts g over the event with stride 0, so its products come out NCHW while d is
+    channels_last; the mixed layouts then run every later backward op (the decoder's last ELU, the
+    subtraction) on strided loops, ~10% of a cpu-preset update. Here g d takes the layout of d."""
+
+    @staticmethod
+    def forward(ctx, mean: Tensor, target: Tensor, event_dims: int) -> Tensor:
+        d = target - mean                                     # (..., *event), the layout of the inputs
+        ctx.save_for_backward(d)
+        ctx.event_dims = event_dims
+        return (0.5 * d.square() + _LOG_SQRT_2PI).sum(tuple(range(-event_dims, 0)))
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        (d,) = ctx.saved_tensors
+        g = g.reshape(g.shape + (1,) * ctx.event_dims)        # (..., 1, ...): broadcast over the event
+        # -(g d) = (-g) d exactly (rounding is symmetric in sign): the negation on the batch-shaped g
+        grad_mean = d * g.neg() if ctx.needs_input_grad[0] else None
+        grad_target = d * g if ctx.needs_input_grad[1] else None
+        return grad_mean, grad_target, None
 
 
 def onehot_st_sample(logits: Tensor) -> Tensor:

@@ -9,8 +9,12 @@ from .heads import mlp
 
 
 def preprocess_image(image: torch.Tensor) -> torch.Tensor:
-    """uint8 (..., 3, H, W) -> float in [-0.5, 0.5]."""
-    return image.float() / 255.0 - 0.5
+    """uint8 (..., 3, H, W) -> float in [-0.5, 0.5]: x / 255 - 0.5, in place on the new float copy (two
+    passes over a training batch's 9.8M pixels fewer; the same numbers). A float input is not modified."""
+    x = image.float()
+    if x is image:
+        return x / 255.0 - 0.5
+    return x.div_(255.0).sub_(0.5)
 
 
 class ConvEncoder(nn.Module):
