@@ -4,6 +4,7 @@
     python benchmarks/update_throughput_ddpg.py --official /path/to/CEURL/DMC_state --smoke   # tiny sizes
     python benchmarks/update_throughput_ddpg.py --profile 10      # torch.profiler top ops of our PEAC update
     python benchmarks/update_throughput_ddpg.py --size cpu --allocator tuned   # width 256, batch 256, tuned malloc
+    python benchmarks/update_throughput_ddpg.py --size cpu --adam-ab   # ours also with train.adam=fused (an option)
 
 Paper size (configs/agent/ddpg.yaml, peac.yaml): width 1024, batch 1024, walker states (24 dims), 6
 actions, 5 embodiments, PEAC history 10; fp32 on CPU, one thread (--threads to change), both sides in
@@ -47,8 +48,8 @@ SMOKE = P.Sizes(hidden=64, batch=64)
 CPU = P.Sizes(hidden=256, batch=256)          # configs/ddpg/preset/cpu.yaml
 
 
-def ours_update(method: str, s: P.Sizes) -> Callable[[], None]:
-    agent = P.build_ours(method, s)
+def ours_update(method: str, s: P.Sizes, extra=()) -> Callable[[], None]:
+    agent = P.build_ours(method, s, extra)
     batch = P.make_batch(method, s)
     return lambda: agent.update(batch)
 
@@ -80,6 +81,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="paper", choices=["paper", "cpu"],
                    help="paper: width 1024, batch 1024; cpu: width 256, batch 256 (configs/ddpg/preset/cpu.yaml)")
     p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate")
+    p.add_argument("--adam-ab", action="store_true",
+                   help="also time each of our sides with train.adam=fused (side name suffixed ',fused')")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--profile", type=int, default=0, metavar="TOP",
                    help="instead of timing: profile one of our PEAC updates, print the TOP ops")
@@ -111,6 +114,8 @@ def builders(args) -> Dict[str, Callable[[], Callable[[], None]]]:
     out: Dict[str, Callable[[], Callable[[], None]]] = {}
     for m in methods_of(args):
         out[f"ours/{m}"] = (lambda m: lambda: ours_update(m, s))(m)
+        if args.adam_ab:
+            out[f"ours/{m},fused"] = (lambda m: lambda: ours_update(m, s, ["train.adam=fused"]))(m)
         if args.official:
             out[f"official/{m}"] = (lambda m: lambda: official_update(official(args.official), m, s))(m)
     return out
@@ -158,6 +163,9 @@ def main(argv=None) -> Dict[str, float]:
             cpu_ratio = min(cpu[f"official/{m}"]) / min(cpu[f"ours/{m}"])
             out[f"speedup[{m}]"] = ratio
             print(f"speedup[{m}]={ratio:.2f}  (CPU time: {cpu_ratio:.2f})")
+            if f"ours/{m},fused" in sides:      # train.adam=fused (an option: it rounds otherwise)
+                out[f"speedup[{m},fused]"] = min(wall[f"official/{m}"]) / min(wall[f"ours/{m},fused"])
+                print(f"speedup[{m},fused]={out[f'speedup[{m},fused]']:.2f}")
     close_sides(sides)
     return out
 

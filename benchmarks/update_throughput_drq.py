@@ -3,6 +3,7 @@
     python benchmarks/update_throughput.py --backbone drq --official DIR --size paper --rounds 2
     python benchmarks/update_throughput.py --backbone drq --official DIR --size cpu --rounds 5
     python benchmarks/update_throughput.py --backbone drq --official DIR --smoke     # width 32, batch 4
+    python benchmarks/update_throughput.py --backbone drq --official DIR --size cpu --adam-ab   # + train.adam=fused
 (or `python benchmarks/update_throughput_drq.py ...` with the same options.)
 
 DIR: an RL-ViGen checkout or an export of `algos utils.py` (benchmarks/harness/rlvigen.py imports it; nothing of it
@@ -60,12 +61,12 @@ def peac_batch(s: P.Sizes, seed: int = 0) -> Dict[str, torch.Tensor]:
     return b
 
 
-def ours_update(s: P.Sizes, method: str) -> Callable[[], None]:
+def ours_update(s: P.Sizes, method: str, extra=()) -> Callable[[], None]:
     if method == "peac":
-        agent = P.build_ours(s, [f"ddpg.history={HISTORY}"], method="peac", phase="pretrain")
+        agent = P.build_ours(s, [f"ddpg.history={HISTORY}", *extra], method="peac", phase="pretrain")
         batch = peac_batch(s)
     else:
-        agent = P.build_ours(s)
+        agent = P.build_ours(s, list(extra))
         batch = P.make_batch(s)
     return lambda: agent.update(batch)
 
@@ -88,6 +89,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--smoke", action="store_true", help="width 32, batch 4, one round")
     p.add_argument("--no-flops", action="store_true", help="skip the FLOP count and the GEMM rate")
+    p.add_argument("--adam-ab", action="store_true",
+                   help="also time each of our sides with train.adam=fused (side name suffixed ',fused')")
     add_allocator_option(p)
     return p
 
@@ -104,12 +107,17 @@ def builders(args) -> Dict[str, Callable[[], Callable[[], None]]]:
     if bad or not methods:
         raise SystemExit(f"--methods: {bad or 'empty'}; choose among drq,peac")
     out: Dict[str, Callable[[], Callable[[], None]]] = {}
+    fused = ["train.adam=fused"]
     if "drq" in methods:
         out["ours/drq"] = lambda: ours_update(s, "drq")
+        if args.adam_ab:
+            out["ours/drq,fused"] = lambda: ours_update(s, "drq", fused)
     if args.official:
         out["rlvigen/drq"] = lambda: rlvigen_update(P.load_rlvigen(args.official), s)
     if "peac" in methods:
         out["ours/peac"] = lambda: ours_update(s, "peac")
+        if args.adam_ab:
+            out["ours/peac,fused"] = lambda: ours_update(s, "peac", fused)
     return out
 
 
@@ -148,7 +156,10 @@ def main(argv=None) -> Dict[str, float]:
                                 {n: min(cpu[n]) for n in sides}))
     med = {n: statistics.median(wall[n]) for n in sides}
     cmed = {n: statistics.median(cpu[n]) for n in sides}
-    for key, (a, b) in (("speedup[drq]", ("rlvigen/drq", "ours/drq")), ("peac_cost", ("ours/peac", "ours/drq"))):
+    for key, (a, b) in (("speedup[drq]", ("rlvigen/drq", "ours/drq")), ("peac_cost", ("ours/peac", "ours/drq")),
+                        ("speedup[drq,fused]", ("rlvigen/drq", "ours/drq,fused")),
+                        ("fused_gain[drq]", ("ours/drq", "ours/drq,fused")),
+                        ("fused_gain[peac]", ("ours/peac", "ours/peac,fused"))):
         if a in sides and b in sides:
             out[key] = med[a] / med[b]
             print(f"{key}={out[key]:.2f}  ({a} / {b}, median wall; min wall {min(wall[a]) / min(wall[b]):.2f}, "

@@ -266,6 +266,8 @@ class TrainConfig:
     precision: str = "auto"          # auto | fp32 | bf16 | fp16   (auto: bf16 on cuda if supported)
     compile: bool = False
     threads: int = 0                 # torch CPU threads; 0 keeps torch's default
+    adam: str = "default"            # default | fused: the Adam kernel of every optimiser (precision.adam_choice;
+                                     # fused is faster on the CPU and rounds otherwise, so it is an option)
     allocator: str = "tuned"         # tuned | system: glibc malloc keeps freed memory (mallopt M_MMAP_MAX=0,
                                      # M_TRIM_THRESHOLD, M_TOP_PAD=1G) instead of unmapping it, so an update
                                      # does not page-fault its activations in anew (dreamer_peac/allocator.py)
@@ -460,6 +462,7 @@ def validate(cfg: Config) -> None:
         "train.precision": ("auto", "fp32", "bf16", "fp16"),
         "train.seed_actions": ("auto", "random", "policy"),
         "train.allocator": ("tuned", "system"),
+        "train.adam": ("default", "fused"),     # precision.ADAM_CHOICES
         "method.finetune_disc": ("frozen", "train"),
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
         "model.decoder.out_act": ("elu", "linear"),

@@ -94,6 +94,24 @@ def adam_options(device: torch.device) -> dict:
     return {"foreach": True}
 
 
+ADAM_CHOICES = ("default", "fused")
+
+
+def adam_choice(choice: str, default: dict) -> dict:
+    """The Adam implementation options `train.adam` selects, for every optimiser of a backbone.
+
+    "default": `default`, the backbone's own (the model-free backbones: torch's default, the official's;
+    the Dreamer: `adam_options`). "fused": torch's fused Adam on any device (one kernel per parameter group;
+    on this project's AVX2 CPU a step over DrQ's 10.6M-parameter trunk takes 10 ms against 67 ms for
+    foreach). The update rule is the same, but the fused kernel rounds otherwise (fp32, last bits: 3.0e-8
+    after four steps), so it is an option, not the default (docs/performance.md)."""
+    if choice == "fused":
+        return {"fused": True}
+    if choice == "default":
+        return dict(default)
+    raise ValueError(f"train.adam {choice!r} is not one of {list(ADAM_CHOICES)}")
+
+
 def make_scaler(device: torch.device, precision: str) -> torch.amp.GradScaler:
     """A GradScaler that is active only for fp16 (disabled otherwise, so its state_dict is trivial)."""
     return torch.amp.GradScaler(device.type, enabled=(precision == "fp16"))

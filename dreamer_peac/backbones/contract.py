@@ -137,9 +137,22 @@ def copy_modules(nets, snapshot_state: dict, names: List[str], method: str) -> L
     return list(names)
 
 
+# the keys of an optimiser's param group that choose its kernel, not its maths (train.adam)
+IMPLEMENTATION_KEYS = ("foreach", "fused")
+
+
 def load_optimisers(optims: dict, states: dict) -> None:
-    """Load {group: optimiser state} into {group: optimiser}; the groups must be the same."""
+    """Load {group: optimiser state} into {group: optimiser}; the groups must be the same. The kernel
+    (foreach / fused) stays this run's: torch's load_state_dict would take the checkpoint's."""
     if set(states) != set(optims):
         raise KeyError(f"optimiser groups differ: checkpoint {sorted(states)}, agent {sorted(optims)}")
     for k, o in optims.items():
-        o.load_state_dict(states[k])
+        keep_impl(o, lambda o=o, k=k: o.load_state_dict(states[k]))
+
+
+def keep_impl(optimiser, load) -> None:
+    """Run `load()` (an optimiser.load_state_dict) and give each param group back its kernel keys."""
+    kept = [{key: g[key] for key in IMPLEMENTATION_KEYS if key in g} for g in optimiser.param_groups]
+    load()
+    for group, keys in zip(optimiser.param_groups, kept):
+        group.update(keys)

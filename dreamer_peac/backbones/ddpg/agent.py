@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ...precision import adam_choice
 from ..contract import NonFiniteLossError, copy_modules, load_optimisers
 from .method import StateMethod
 from .method_table import make_method
@@ -59,11 +60,12 @@ class DDPGAgent:
         target.requires_grad_(False)
         self.nets = nn.ModuleDict(dict(actor=actor, critic=critic, critic_target=target, method=method)).to(self.device)
         self.actor, self.critic, self.critic_target, self.method = actor, critic, target, method
-        self.optims = {"actor": torch.optim.Adam(actor.parameters(), lr=d.lr),
-                       "critic": torch.optim.Adam(critic.parameters(), lr=d.lr)}
+        adam = adam_choice(cfg.train.adam, {})      # default: torch's, as the official
+        self.optims = {"actor": torch.optim.Adam(actor.parameters(), lr=d.lr, **adam),
+                       "critic": torch.optim.Adam(critic.parameters(), lr=d.lr, **adam)}
         for g, (names, lr) in method.groups().items():
             params = [p for n in names for p in method.get_submodule(n).parameters()]
-            self.optims[f"method/{g}"] = torch.optim.Adam(params, lr=lr)
+            self.optims[f"method/{g}"] = torch.optim.Adam(params, lr=lr, **adam)
         self.updates = 0
         self.precision = "fp32"
         self._loads = 0            # load_state_dict / load_pretrained calls: a new evaluation call after any

@@ -25,7 +25,7 @@ from ..contract import NonFiniteLossError, copy_modules, load_optimisers  # NonF
 from .behavior import ActorCritic
 from .method_table import make_method
 from .nets import StreamNorm
-from ...precision import (adam_options, autocast, make_scaler, resolve_precision, use_channels_last,
+from ...precision import (adam_choice, adam_options, autocast, make_scaler, resolve_precision, use_channels_last,
                           use_channels_last_batches)
 from .world_model import WorldModel, compiler_problem
 
@@ -92,9 +92,11 @@ class Agent:
         m = self.cfg.model
         # no Adam L2 term: weight decay is decoupled and applied in `_step` (model.weight_decay)
         # CPU: foreach, not fused: an interleaved A/B of the full paper-size update on this CPU (16x50, fp32)
-        # gave foreach 5.8 / 9.5 / 11.8 s against fused 12.0 / 10.2 / 14.4 s (a machine under load).
+        # gave foreach 5.8 / 9.5 / 11.8 s against fused 12.0 / 10.2 / 14.4 s (a machine under load); on a quiet
+        # one, at the cpu preset, the two are within noise (docs/performance.md, train.adam)
         # CUDA: fused (precision.adam_options: one kernel per group, step counts on the device)
-        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, **adam_options(self.device))
+        options = adam_choice(self.cfg.train.adam, adam_options(self.device))   # train.adam=fused: fused anywhere
+        return torch.optim.Adam(params, lr=lr, eps=m.opt_eps, **options)
 
     @property
     def replay_spec(self) -> Dict[str, Tuple[tuple, Any]]:

@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ...precision import adam_choice
 from ..contract import NonFiniteLossError
 from ..ddpg.agent import DDPGAgent
 from ..ddpg.nets import Critic
@@ -94,11 +95,12 @@ class DrQAgent(DDPGAgent):
         self.encoder, self.actor, self.critic, self.critic_target = encoder, actor, crit, target
         self.alpha, self.method = alpha, method
         self.target_entropy = q.target_entropy if q.target_entropy else -float(act_dim)
-        self.optims = {k: torch.optim.Adam(self.nets[k].parameters(), lr=d.lr)
+        adam = adam_choice(cfg.train.adam, {})      # default: torch's, as RL-ViGen
+        self.optims = {k: torch.optim.Adam(self.nets[k].parameters(), lr=d.lr, **adam)
                        for k in ("encoder", "actor", "critic", "alpha")}
         for g, (names, lr) in method.groups().items():
             params = [p for n in names for p in method.get_submodule(n).parameters()]
-            self.optims[f"method/{g}"] = torch.optim.Adam(params, lr=lr)
+            self.optims[f"method/{g}"] = torch.optim.Adam(params, lr=lr, **adam)
         self.updates = 0
         self.precision = "fp32"
         self._loads = 0

@@ -28,6 +28,7 @@ from typing import Any, Dict, Iterator, List, Optional
 import torch
 from torch import nn
 
+from ...precision import adam_choice
 from ..contract import NonFiniteLossError, copy_modules, load_optimisers
 from .method_table import make_method
 from .nets import ActorCritic
@@ -56,10 +57,11 @@ class PPOAgent:
         self.ppo = None
         if self.device.type == "meta":   # shapes only (the hand-over check): no rollout, no generators
             return
+        adam = adam_choice(cfg.train.adam, {})      # default: torch's, as rsl_rl
         self.ppo = PPO(actor_critic, cfg.ppo, self.device, seed=cfg.seed, keep_next_obs=True,
-                       history=self.method.history)
+                       history=self.method.history, adam=adam)
         self.optims = {f"method/{g}": torch.optim.Adam([p for n in names for p in
-                                                        self.method.get_submodule(n).parameters()], lr=lr)
+                                                        self.method.get_submodule(n).parameters()], lr=lr, **adam)
                        for g, (names, lr) in self.method.groups().items()}
         self.method_generator = torch.Generator(device="cpu")
         self.method_generator.manual_seed(int(cfg.seed) + 2_000_003)

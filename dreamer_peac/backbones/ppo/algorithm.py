@@ -46,7 +46,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import nn
 
-from ..contract import NonFiniteLossError
+from ..contract import NonFiniteLossError, keep_impl
 from .checks import check_ppo
 from .hook import RolloutView, view_of
 from .nets import ActorCritic
@@ -85,7 +85,7 @@ class PPO:
     """
 
     def __init__(self, actor_critic: ActorCritic, ppo, device="cpu", seed: int = 0,
-                 keep_next_obs: bool = False, history: int = 0):
+                 keep_next_obs: bool = False, history: int = 0, adam: Optional[dict] = None):
         problem = check_ppo(ppo)
         if problem:
             raise ValueError(problem)
@@ -93,7 +93,8 @@ class PPO:
         self.device = torch.device(device)
         self.actor_critic = actor_critic.to(self.device)
         self.learning_rate = float(ppo.lr)
-        self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self.learning_rate)
+        # adam: extra torch.optim.Adam options (train.adam, precision.adam_choice); none = torch's default
+        self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self.learning_rate, **(adam or {}))
         self.storage = RolloutStorage(ppo.num_envs, ppo.steps_per_env, actor_critic.obs_dim,
                                       actor_critic.act_dim, self.device, keep_next_obs, history)
         # two streams: the mini-batch permutation (CPU, as torch.randperm draws it on the CPU RNG) and the
@@ -231,7 +232,7 @@ class PPO:
         self.actor_critic.load_state_dict(sd["actor_critic"])
         # a copy: Adam's load keeps same-device tensors as they are, which would tie this optimiser's moments
         # to those of the object the state came from
-        self.optimizer.load_state_dict(copy.deepcopy(sd["optimizer"]))
+        keep_impl(self.optimizer, lambda: self.optimizer.load_state_dict(copy.deepcopy(sd["optimizer"])))
         self.learning_rate = float(sd["learning_rate"])
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate
