@@ -22,6 +22,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from . import allocator, precision
 from .backbones import registry
 from .backbones.ppo.config import PPOConfig
 
@@ -461,8 +462,8 @@ def validate(cfg: Config) -> None:
         "train.device": ("auto", "cpu", "cuda"),
         "train.precision": ("auto", "fp32", "bf16", "fp16"),
         "train.seed_actions": ("auto", "random", "policy"),
-        "train.allocator": ("tuned", "system"),
-        "train.adam": ("default", "fused"),     # precision.ADAM_CHOICES
+        "train.allocator": allocator.CHOICES,
+        "train.adam": precision.ADAM_CHOICES,
         "method.finetune_disc": ("frozen", "train"),
         "model.actor_dist": ("clamped_normal", "trunc_normal"),
         "model.decoder.out_act": ("elu", "linear"),

@@ -147,12 +147,12 @@ def load_optimisers(optims: dict, states: dict) -> None:
     if set(states) != set(optims):
         raise KeyError(f"optimiser groups differ: checkpoint {sorted(states)}, agent {sorted(optims)}")
     for k, o in optims.items():
-        keep_impl(o, lambda o=o, k=k: o.load_state_dict(states[k]))
+        load_keeping_impl(o, states[k])
 
 
-def keep_impl(optimiser, load) -> None:
-    """Run `load()` (an optimiser.load_state_dict) and give each param group back its kernel keys."""
+def load_keeping_impl(optimiser, state: dict) -> None:
+    """`optimiser.load_state_dict(state)`, then each param group gets its own kernel keys back."""
     kept = [{key: g[key] for key in IMPLEMENTATION_KEYS if key in g} for g in optimiser.param_groups]
-    load()
+    optimiser.load_state_dict(state)
     for group, keys in zip(optimiser.param_groups, kept):
         group.update(keys)

@@ -168,9 +168,10 @@ class ContextGRU(nn.Module):
     def forward(self, his_obs: Tensor, his_action: Tensor) -> Tensor:
         x = torch.cat([his_obs, his_action], -1)                     # (B,H,D+A)
         h = x.new_zeros(x.shape[0], self.gru.hidden_size)            # (B,W)
-        if self.skips_zero_state(x.shape[1]):
+        skip = self.skips_zero_state(x.shape[1])                     # one finiteness check per pass
+        if skip:
             h = self.first_step(x[:, 0], h)
-        for t in range(int(self.skips_zero_state(x.shape[1])), x.shape[1]):
+        for t in range(int(skip), x.shape[1]):
             h = self.gru(x[:, t], h)
         return self.head(torch.relu(h))
 

@@ -46,7 +46,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import nn
 
-from ..contract import NonFiniteLossError, keep_impl
+from ..contract import NonFiniteLossError, load_keeping_impl
 from .checks import check_ppo
 from .hook import RolloutView, view_of
 from .nets import ActorCritic
@@ -232,7 +232,7 @@ class PPO:
         self.actor_critic.load_state_dict(sd["actor_critic"])
         # a copy: Adam's load keeps same-device tensors as they are, which would tie this optimiser's moments
         # to those of the object the state came from
-        keep_impl(self.optimizer, lambda: self.optimizer.load_state_dict(copy.deepcopy(sd["optimizer"])))
+        load_keeping_impl(self.optimizer, copy.deepcopy(sd["optimizer"]))
         self.learning_rate = float(sd["learning_rate"])
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate
